@@ -1,0 +1,149 @@
+"""Rotation math on unit quaternions stored (w, x, y, z), vectorised over leading axes.
+
+Glossary of the representations used in mocap:
+
+- ``quat_wxyz``: unit quaternion (w, x, y, z), MuJoCo's order, shape ``(..., 4)``. The sign is free
+  (q and -q are the same rotation); functions here never rely on it.
+- ``euler_rad`` with an ``order`` such as ``"ZXY"``: intrinsic rotations applied in the order the
+  letters are written, as in BVH ``CHANNELS ... Zrotation Xrotation Yrotation``: the rotation is
+  ``R = Rz @ Rx @ Ry`` and maps a child-frame vector into the parent frame.
+- ``matrix``: 3x3 rotation matrices, shape ``(..., 3, 3)``, acting on column vectors.
+
+Other libraries (glTF, scipy) store (x, y, z, w); convert only at the boundary with
+:func:`wxyz_to_xyzw` and :func:`xyzw_to_wxyz`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+_AXES = {"X": 0, "Y": 1, "Z": 2}
+
+
+def identity(shape: tuple[int, ...] = ()) -> FloatArray:
+    """Identity quaternions of shape ``shape + (4,)``."""
+    q = np.zeros(shape + (4,))
+    q[..., 0] = 1.0
+    return q
+
+
+def multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``), broadcast over leading axes."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        (
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ),
+        axis=-1,
+    )
+
+
+def conjugate(q: FloatArray) -> FloatArray:
+    """Inverse of a unit quaternion."""
+    out = np.array(q, dtype=np.float64, copy=True)
+    out[..., 1:] *= -1.0
+    return out
+
+
+def rotate(q: FloatArray, v: FloatArray) -> FloatArray:
+    """Rotate vectors ``v`` ``(..., 3)`` by unit quaternions ``q`` ``(..., 4)``."""
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def normalize(q: FloatArray) -> FloatArray:
+    """Scale quaternions to unit length."""
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def from_axis_angle(axis: FloatArray, angle_rad: FloatArray) -> FloatArray:
+    """Quaternions for rotations by ``angle_rad`` ``(...)`` about unit ``axis`` ``(..., 3)``."""
+    half = 0.5 * np.asarray(angle_rad, dtype=np.float64)
+    axis = np.asarray(axis, dtype=np.float64)
+    return np.concatenate((np.cos(half)[..., None], np.sin(half)[..., None] * axis), axis=-1)
+
+
+def from_euler(euler_rad: FloatArray, order: str) -> FloatArray:
+    """Quaternions from intrinsic Euler angles ``(..., 3)`` in ``order`` (e.g. ``"ZXY"``).
+
+    ``euler_rad[..., i]`` is the angle about axis ``order[i]``.
+    """
+    order = order.upper()
+    if len(order) != 3 or any(c not in _AXES for c in order):
+        raise ValueError(f"expected a rotation order of three letters from XYZ, got {order!r}")
+    euler_rad = np.asarray(euler_rad, dtype=np.float64)
+    half = 0.5 * euler_rad
+    c = np.cos(half)
+    s = np.sin(half)
+    factors = []
+    for i, letter in enumerate(order):
+        q = np.zeros(euler_rad.shape[:-1] + (4,))
+        q[..., 0] = c[..., i]
+        q[..., 1 + _AXES[letter]] = s[..., i]
+        factors.append(q)
+    return multiply(multiply(factors[0], factors[1]), factors[2])
+
+
+def to_euler(q: FloatArray, order: str) -> FloatArray:
+    """Intrinsic Euler angles ``(..., 3)`` in radians for ``order``; inverse of :func:`from_euler`.
+
+    Consecutive rows along the first axis are unwrapped (multiples of 2 pi added) so that curves stay
+    continuous; the rotations are unchanged.
+    """
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(q, dtype=np.float64)
+    flat = q.reshape(-1, 4)
+    angles = Rotation.from_quat(wxyz_to_xyzw(flat)).as_euler(order.upper())
+    angles = angles.reshape(q.shape[:-1] + (3,))
+    if angles.ndim >= 2 and angles.shape[0] > 1:
+        angles = np.unwrap(angles, axis=0)
+    return angles
+
+
+def to_matrix(q: FloatArray) -> FloatArray:
+    """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)``."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        (
+            np.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
+            np.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
+            np.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1),
+        ),
+        axis=-2,
+    )
+
+
+def from_matrix(m: FloatArray) -> FloatArray:
+    """Unit quaternions (w >= 0) of rotation matrices ``(..., 3, 3)``."""
+    from scipy.spatial.transform import Rotation
+
+    m = np.asarray(m, dtype=np.float64)
+    q = xyzw_to_wxyz(Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat())
+    q = np.where(q[..., :1] < 0.0, -q, q)
+    return q.reshape(m.shape[:-2] + (4,))
+
+
+def angle_between(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Rotation angle in radians of ``conj(a) * b``, in [0, pi]; sign-independent."""
+    d = np.abs(np.sum(a * b, axis=-1))
+    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+def wxyz_to_xyzw(q: FloatArray) -> FloatArray:
+    """Reorder (w, x, y, z) to (x, y, z, w) for scipy, glTF and others."""
+    return np.concatenate((q[..., 1:], q[..., :1]), axis=-1)
+
+
+def xyzw_to_wxyz(q: FloatArray) -> FloatArray:
+    """Reorder (x, y, z, w) to mocap's (w, x, y, z)."""
+    return np.concatenate((q[..., 3:], q[..., :3]), axis=-1)
