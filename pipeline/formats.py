@@ -62,6 +62,7 @@ class Format:
 
     Attributes:
         name: short name used in configs (``formats = ["bvh"]``).
+        version: bump when the reader's or writer's output changes; part of cache keys.
         extensions: lower-case file extensions with the dot, the first is the one written.
         description: one line for ``mocap formats``.
         read: reader, or ``None`` when the format is write-only.
@@ -72,6 +73,7 @@ class Format:
 
     name: str
     extensions: tuple[str, ...]
+    version: str = "1"
     description: str = ""
     read: Reader | None = None
     write: Writer | None = None

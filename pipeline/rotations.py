@@ -96,15 +96,35 @@ def from_euler(euler_rad: FloatArray, order: str) -> FloatArray:
 def to_euler(q: FloatArray, order: str) -> FloatArray:
     """Intrinsic Euler angles ``(..., 3)`` in radians for ``order``; inverse of :func:`from_euler`.
 
-    Consecutive rows along the first axis are unwrapped (multiples of 2 pi added) so that curves stay
-    continuous; the rotations are unchanged.
+    The middle angle lies in [-pi/2, pi/2]. Consecutive rows along the first axis are unwrapped
+    (multiples of 2 pi added) so that curves stay continuous; the rotations are unchanged. Rows in
+    gimbal lock (middle angle at +-pi/2) are solved by scipy.
     """
-    from scipy.spatial.transform import Rotation
-
+    order = order.upper()
+    if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
+        raise ValueError(f"expected a rotation order that is a permutation of XYZ, got {order!r}")
     q = np.asarray(q, dtype=np.float64)
-    flat = q.reshape(-1, 4)
-    angles = Rotation.from_quat(wxyz_to_xyzw(flat)).as_euler(order.upper())
-    angles = angles.reshape(q.shape[:-1] + (3,))
+    i, j, k = (_AXES[c] for c in order)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0  # +1 for the cyclic orders XYZ, YZX, ZXY
+    m = to_matrix(q)
+    cos_middle = np.hypot(m[..., i, i], m[..., i, j])
+    angles = np.stack(
+        (
+            np.arctan2(-sign * m[..., j, k], m[..., k, k]),
+            np.arctan2(sign * m[..., i, k], cos_middle),
+            np.arctan2(-sign * m[..., i, j], m[..., i, i]),
+        ),
+        axis=-1,
+    )
+    locked = cos_middle < 1e-9
+    if np.any(locked):
+        import warnings
+
+        from scipy.spatial.transform import Rotation
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "Gimbal lock detected": expected, the result is exact
+            angles[locked] = Rotation.from_quat(wxyz_to_xyzw(q[locked])).as_euler(order)
     if angles.ndim >= 2 and angles.shape[0] > 1:
         angles = np.unwrap(angles, axis=0)
     return angles

@@ -1,0 +1,180 @@
+"""Intermediates that stages pass to each other, and how each is stored in a bundle.
+
+Every value a stage returns must be one of the registered artifact types, so that the cache can
+store it without pickle. Built-in kinds:
+
+- ``"clips"``: :class:`Clips`, the motions read from one input file (the ``import`` stage's output).
+- ``"motion"``: one :class:`~mocap.pipeline.Motion`.
+- ``"files"``: :class:`FileSet`, named output files (the ``export`` stage's output).
+
+A plug-in package adds a kind with :func:`register_artifact`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from fractions import Fraction
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from .bundle import Bundle
+from .errors import MocapError
+from .motion import Motion, SourceInfo
+from .skeleton import Skeleton
+
+__all__ = ["Clips", "FileSet", "register_artifact", "encode_artifacts", "decode_artifacts", "artifact_kind"]
+
+
+@dataclass(frozen=True)
+class Clips:
+    """The clips read from one file, in file order (one for BVH; one per take for FBX)."""
+
+    motions: tuple[Motion, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "motions", tuple(self.motions))
+        if not self.motions:
+            raise MocapError("clips: expected at least one clip, got none")
+        names = [m.name for m in self.motions]
+        if len(set(names)) != len(names):
+            raise MocapError(f"clips: clip names must be unique, got {names}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(m.name for m in self.motions)
+
+
+@dataclass(frozen=True)
+class FileSet:
+    """Output files by name (``"walk.bvh"``), as bytes."""
+
+    files: Mapping[str, bytes]
+
+    def __post_init__(self) -> None:
+        for name in self.files:
+            if not name or "/" in name or "\\" in name or name in (".", ".."):
+                raise MocapError(f"file set: invalid file name {name!r}")
+        object.__setattr__(self, "files", MappingProxyType(dict(self.files)))
+
+
+_Encoder = Callable[[Any, str, dict[str, Any], dict[str, np.ndarray], dict[str, bytes]], None]
+_Decoder = Callable[[str, Mapping[str, Any], Mapping[str, np.ndarray], Mapping[str, bytes]], Any]
+_KINDS: dict[str, tuple[type, _Encoder, _Decoder]] = {}
+
+
+def register_artifact(kind: str, cls: type, encode: _Encoder, decode: _Decoder) -> None:
+    """Teach the cache to store ``cls`` values under ``kind``.
+
+    ``encode(value, prefix, meta, arrays, files)`` adds JSON values to ``meta`` and arrays/files
+    under names starting with ``prefix``; ``decode(prefix, meta, arrays, files)`` rebuilds the value.
+    """
+    _KINDS[kind] = (cls, encode, decode)
+
+
+def artifact_kind(value: object) -> str:
+    """The registered kind of ``value``."""
+    for kind, (cls, _, _) in _KINDS.items():
+        if isinstance(value, cls):
+            return kind
+    raise MocapError(
+        f"a stage returned a {type(value).__name__}, which cannot be cached; expected one of "
+        f"{sorted(c.__name__ for c, _, _ in _KINDS.values())}"
+    )
+
+
+def encode_artifacts(values: Mapping[str, Any], meta: Mapping[str, Any] | None = None) -> Bundle:
+    """One bundle holding named artifacts (and extra JSON ``meta``)."""
+    index: dict[str, Any] = {}
+    arrays: dict[str, np.ndarray] = {}
+    files: dict[str, bytes] = {}
+    for name, value in values.items():
+        kind = artifact_kind(value)
+        item_meta: dict[str, Any] = {}
+        _KINDS[kind][1](value, f"{name}/", item_meta, arrays, files)
+        index[name] = {"kind": kind, "meta": item_meta}
+    return Bundle(kind="artifacts", meta={"artifacts": index, **(meta or {})}, arrays=arrays, files=files)
+
+
+def decode_artifacts(bundle: Bundle) -> dict[str, Any]:
+    """The named artifacts of a bundle made by :func:`encode_artifacts`."""
+    out: dict[str, Any] = {}
+    for name, entry in bundle.meta.get("artifacts", {}).items():
+        kind = entry["kind"]
+        if kind not in _KINDS:
+            raise MocapError(f"intermediate holds an artifact of unknown kind {kind!r} (is its plug-in installed?)")
+        out[name] = _KINDS[kind][2](f"{name}/", entry["meta"], bundle.arrays, bundle.files)
+    return out
+
+
+# ------------------------------------------------------------------------------------ built-ins
+
+
+def _encode_motion(motion: Motion, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+    skel = motion.skeleton
+    meta.update(
+        name=motion.name,
+        frames=motion.num_frames,
+        joints=list(skel.names),
+        parents=list(skel.parents),
+        end_site_parents=list(skel.end_site_parents),
+        frame_time_s=f"{motion.frame_time_s.numerator}/{motion.frame_time_s.denominator}",
+        source=motion.source.to_json(),
+        has_translations=motion.local_translations_m is not None,
+    )
+    arrays[prefix + "offsets_m"] = np.asarray(skel.offsets_m)
+    arrays[prefix + "rest_rotations_quat_wxyz"] = np.asarray(skel.rest_rotations_quat_wxyz)
+    arrays[prefix + "end_site_offsets_m"] = np.asarray(skel.end_site_offsets_m)
+    arrays[prefix + "root_translation_m"] = motion.root_translation_m
+    arrays[prefix + "local_rotations_quat_wxyz"] = motion.local_rotations_quat_wxyz
+    if motion.local_translations_m is not None:
+        arrays[prefix + "local_translations_m"] = motion.local_translations_m
+
+
+def _decode_motion(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Motion:
+    skeleton = Skeleton(
+        names=tuple(meta["joints"]),
+        parents=tuple(meta["parents"]),
+        offsets_m=arrays[prefix + "offsets_m"],
+        rest_rotations_quat_wxyz=arrays[prefix + "rest_rotations_quat_wxyz"],
+        end_site_parents=tuple(meta["end_site_parents"]),
+        end_site_offsets_m=arrays[prefix + "end_site_offsets_m"],
+    )
+    return Motion(
+        name=str(meta["name"]),
+        skeleton=skeleton,
+        frame_time_s=Fraction(meta["frame_time_s"]),
+        root_translation_m=arrays[prefix + "root_translation_m"],
+        local_rotations_quat_wxyz=arrays[prefix + "local_rotations_quat_wxyz"],
+        local_translations_m=arrays.get(prefix + "local_translations_m") if meta.get("has_translations") else None,
+        source=SourceInfo.from_json(meta["source"]),
+    )
+
+
+def _encode_clips(clips: Clips, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+    meta["clips"] = []
+    for i, motion in enumerate(clips.motions):
+        item: dict[str, Any] = {}
+        _encode_motion(motion, f"{prefix}{i}/", item, arrays, files)
+        meta["clips"].append(item)
+
+
+def _decode_clips(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Clips:
+    return Clips(tuple(_decode_motion(f"{prefix}{i}/", m, arrays, files) for i, m in enumerate(meta["clips"])))
+
+
+def _encode_files(fileset: FileSet, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+    meta["names"] = sorted(fileset.files)
+    for name, data in fileset.files.items():
+        files[prefix + name] = data
+
+
+def _decode_files(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> FileSet:
+    return FileSet({name: files[prefix + name] for name in meta["names"]})
+
+
+register_artifact("motion", Motion, _encode_motion, _decode_motion)
+register_artifact("clips", Clips, _encode_clips, _decode_clips)
+register_artifact("files", FileSet, _encode_files, _decode_files)

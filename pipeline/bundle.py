@@ -1,0 +1,162 @@
+"""The on-disk container for intermediates: one zip file of JSON metadata, .npy arrays and raw files.
+
+Layout of a bundle file::
+
+    bundle.json          {"format": 1, "kind": ..., "meta": {...},
+                          "arrays": {name: {"dtype", "shape", "sha256"}}, "files": {name: {"size", "sha256"}}}
+    arrays/<name>.npy    numpy's .npy format, read back with allow_pickle=False
+    files/<name>         raw bytes (exported files)
+
+Nothing is pickled. Writes go to a temporary file in the destination folder, are flushed to disk and
+renamed into place, so a reader sees either the old file, the new one, or none; never half of one.
+Readers check every member's digest and raise :class:`DamagedBundle` on any mismatch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import MocapError
+
+__all__ = ["Bundle", "DamagedBundle", "write_bundle", "read_bundle", "read_bundle_meta", "atomic_write_bytes"]
+
+_FORMAT = 1
+_INDEX = "bundle.json"
+
+
+class DamagedBundle(MocapError):
+    """A bundle file is truncated, corrupted, or not a bundle."""
+
+
+@dataclass(frozen=True)
+class Bundle:
+    """Metadata, arrays and files of one intermediate, ready to be written or just read."""
+
+    kind: str
+    meta: Mapping[str, Any] = field(default_factory=dict)
+    arrays: Mapping[str, np.ndarray] = field(default_factory=dict)
+    files: Mapping[str, bytes] = field(default_factory=dict)
+
+
+def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True, skip_identical: bool = False) -> bool:
+    """Write ``data`` to ``path`` through a temporary file renamed into place.
+
+    ``durable`` flushes the file to disk (fsync) before the rename. ``skip_identical`` leaves an
+    existing file that already holds exactly ``data`` untouched. Returns True when it wrote.
+    """
+    path = Path(path)
+    if skip_identical:
+        try:
+            if path.stat().st_size == len(data) and path.read_bytes() == data:
+                return False
+        except OSError:
+            pass
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            if durable:
+                os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return True
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.lib.format.write_array(buffer, np.ascontiguousarray(array), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def encode_bundle(bundle: Bundle) -> bytes:
+    """The bytes of a bundle file."""
+    index: dict[str, Any] = {"format": _FORMAT, "kind": bundle.kind, "meta": bundle.meta, "arrays": {}, "files": {}}
+    members: list[tuple[str, bytes]] = []
+    for name, array in bundle.arrays.items():
+        if array.dtype == object:
+            raise TypeError(f"bundle array {name!r}: object arrays cannot be stored (no pickle)")
+        data = _npy_bytes(array)
+        index["arrays"][name] = {"dtype": array.dtype.str, "shape": list(array.shape), "sha256": hashlib.sha256(data).hexdigest()}
+        members.append((f"arrays/{name}.npy", data))
+    for name, data in bundle.files.items():
+        index["files"][name] = {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+        members.append((f"files/{name}", bytes(data)))
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED) as archive:
+        archive.writestr(_INDEX, json.dumps(index, sort_keys=True, allow_nan=False))
+        for name, data in members:
+            archive.writestr(name, data)
+    return buffer.getvalue()
+
+
+def write_bundle(bundle: Bundle, path: Path) -> None:
+    """Write ``bundle`` to ``path`` atomically."""
+    atomic_write_bytes(path, encode_bundle(bundle))
+
+
+def _open(path: Path) -> zipfile.ZipFile:
+    try:
+        return zipfile.ZipFile(path, "r")
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise DamagedBundle(f"{path}: not a readable bundle ({exc})") from None
+
+
+def _index(archive: zipfile.ZipFile, path: Path) -> dict[str, Any]:
+    try:
+        index = json.loads(archive.read(_INDEX))
+    except (KeyError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise DamagedBundle(f"{path}: bundle index is missing or damaged ({exc})") from None
+    if not isinstance(index, dict) or index.get("format") != _FORMAT:
+        raise DamagedBundle(f"{path}: expected bundle format {_FORMAT}, got {index.get('format') if isinstance(index, dict) else index!r}")
+    return index
+
+
+def read_bundle_meta(path: Path) -> tuple[str, dict[str, Any]]:
+    """``(kind, meta)`` of a bundle without reading its arrays or files."""
+    with _open(Path(path)) as archive:
+        index = _index(archive, Path(path))
+    return str(index["kind"]), dict(index["meta"])
+
+
+def read_bundle(path: Path, *, with_files: bool = True) -> Bundle:
+    """Read and verify a bundle; raises DamagedBundle when any member fails its digest."""
+    path = Path(path)
+    with _open(path) as archive:
+        index = _index(archive, path)
+        arrays: dict[str, np.ndarray] = {}
+        files: dict[str, bytes] = {}
+        try:
+            for name, info in index["arrays"].items():
+                data = archive.read(f"arrays/{name}.npy")
+                if hashlib.sha256(data).hexdigest() != info["sha256"]:
+                    raise DamagedBundle(f"{path}: array {name!r} fails its digest")
+                array = np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
+                array.setflags(write=False)
+                arrays[name] = array
+            if with_files:
+                for name, info in index["files"].items():
+                    data = archive.read(f"files/{name}")
+                    if len(data) != info["size"] or hashlib.sha256(data).hexdigest() != info["sha256"]:
+                        raise DamagedBundle(f"{path}: file {name!r} fails its digest")
+                    files[name] = data
+        except (KeyError, zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+            raise DamagedBundle(f"{path}: damaged bundle member ({exc})") from None
+    return Bundle(kind=str(index["kind"]), meta=dict(index["meta"]), arrays=arrays, files=files)

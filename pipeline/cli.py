@@ -1,0 +1,414 @@
+"""The ``mocap`` command line. Only this module turns errors into exit codes.
+
+Exit status: 0 when every input succeeded, 1 when some input failed, 2 for usage and config errors.
+Errors are one line on stderr; ``--debug`` adds tracebacks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import traceback
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .errors import MocapError, UsageError
+
+_EPILOG = """\
+examples:
+  mocap demo -o out/                          run the default pipeline on the built-in walk
+  mocap run takes/ -o out/ -j 4               every .bvh under takes/, 4 worker processes
+  mocap run a.bvh -o out/ --set 'stages.export.units="cm"'
+  mocap stage import walk.bvh -o walk.mcb     one stage; its output is an intermediate file
+  mocap stage export walk.mcb -o exported/
+  mocap inspect walk.bvh --json
+  mocap cache info
+"""
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-c", "--config", action="append", default=[], type=Path, metavar="CONFIG.toml",
+                        help="config file layered over configs/default.toml (repeatable; later files win)")
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
+                        help="override one setting, TOML value syntax: stages.export.formats=[\"bvh\"] (repeatable, applied last)")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def _cache_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--cache-dir", type=Path, metavar="DIR",
+                        help="cache folder (default: pipeline.cache_dir, $MOCAP_CACHE_DIR or ~/.cache/mocap)")
+    parser.add_argument("--no-cache", action="store_true", help="compute every stage, store nothing")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mocap",
+        description="Motion-capture pipeline: read BVH, map onto an 18-bone physical character, simulate, export.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"mocap {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    demo = sub.add_parser("demo", help="run the default pipeline on the built-in walk (no input needed)")
+    demo.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
+    _common(demo)
+    _cache_options(demo)
+
+    run = sub.add_parser("run", help="run the pipeline on files and folders",
+                         description="Run the pipeline on files and folders (searched recursively for readable formats). "
+                                     "Writes OUT/<clip>/<clip>.<ext>, OUT/<clip>/report.json and OUT/summary.json.")
+    run.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
+    run.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
+    run.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes (default 1; 0 = one per core)")
+    _common(run)
+    _cache_options(run)
+
+    stage = sub.add_parser("stage", help="run one stage on a file or an intermediate",
+                           description="Run one stage. The first stage (import) reads a data file; the others read an "
+                                       "intermediate (.mcb) written by a previous `mocap stage`. OUTPUT is an "
+                                       "intermediate file (.mcb); files a stage exports go into OUTPUT as a folder.")
+    stage.add_argument("name", metavar="NAME", help="stage name (see `mocap plugins`)")
+    stage.add_argument("input", type=Path, metavar="INPUT")
+    stage.add_argument("-o", "--out", type=Path, required=True, metavar="OUTPUT")
+    stage.add_argument("--clip", help="clip to use when the intermediate holds several")
+    _common(stage)
+
+    inspect = sub.add_parser("inspect", help="skeleton tree, frames, fps, units of a file or intermediate")
+    inspect.add_argument("path", type=Path, metavar="PATH")
+    inspect.add_argument("--json", action="store_true", help="machine-readable output")
+    _common(inspect)
+
+    cache = sub.add_parser("cache", help="cache info, clear, gc")
+    cache.add_argument("action", choices=["info", "clear", "gc"])
+    cache.add_argument("--max-size", metavar="SIZE", help="gc: trim least-recently-used entries to SIZE (e.g. 500M, 2G)")
+    _cache_options(cache)
+    _common(cache)
+
+    plugins = sub.add_parser("plugins", help="installed stages and formats")
+    plugins.add_argument("--json", action="store_true")
+    plugins.add_argument("--debug", action="store_true")
+    return parser
+
+
+def _parse_size(text: str) -> int:
+    units = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
+    value = text.strip().upper().removesuffix("B")
+    suffix = value[-1:] if value[-1:] in units else ""
+    try:
+        number = float(value[: len(value) - len(suffix)] if suffix else value)
+    except ValueError:
+        raise UsageError(f"--max-size: expected a size such as 500M or 2G, got {text!r}") from None
+    if number < 0:
+        raise UsageError(f"--max-size: expected a positive size, got {text!r}")
+    return int(number * units[suffix])
+
+
+def _cache_for(args: argparse.Namespace, settings: Any) -> Any:
+    from .cache import Cache, default_cache_dir
+
+    if getattr(args, "no_cache", False):
+        return Cache(None)
+    if getattr(args, "cache_dir", None):
+        return Cache(args.cache_dir)
+    if settings is not None and settings.pipeline.cache_dir:
+        return Cache(Path(settings.pipeline.cache_dir))
+    return Cache(default_cache_dir())
+
+
+def _console(stderr: bool = False) -> Any:
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    # Logs (not a terminal) get wide lines rather than names cut to 80 columns.
+    return Console(stderr=stderr, highlight=False, width=None if stream.isatty() else 200)
+
+
+def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
+    from .batch import run_batch
+    from .config import load_settings
+
+    settings = load_settings(args.config, args.overrides)
+    cache = _cache_for(args, settings)
+    requested = getattr(args, "jobs", 1)
+    if requested < 0:
+        raise UsageError(f"-j: expected 0 (one per core) or a positive number of workers, got {requested}")
+    jobs = requested if requested > 0 else (os.cpu_count() or 1)
+    err = _console(stderr=True)
+    out = _console()
+    interactive = sys.stdout.isatty()
+    progress = None
+    task = None
+    if interactive and len(inputs) > 1:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=out)
+        progress.start()
+        task = progress.add_task("clips", total=len(inputs))
+    done_inputs: set[str] = set()
+
+    def on_result(result: Any) -> None:
+        if result.status != "ok":
+            err.print(f"[red]FAILED[/red] {result.input}: {result.stage}: {result.reason}", markup=True, highlight=False)
+        for line in result.warnings:
+            err.print(f"[yellow]warning[/yellow] {result.clip}: {line}", markup=True, highlight=False)
+        if progress is not None and task is not None and result.input not in done_inputs:
+            done_inputs.add(result.input)
+            progress.advance(task)
+
+    try:
+        batch = run_batch(inputs, settings, cache, args.out, jobs=jobs, config_files=args.config,
+                          overrides=args.overrides, debug=args.debug, on_result=on_result)
+    finally:
+        if progress is not None:
+            progress.stop()
+    _print_summary(out, batch, args.out)
+    return 0 if not batch.failed else 1
+
+
+def _print_summary(console: Any, batch: Any, out_dir: Path) -> None:
+    from rich.table import Table
+
+    table = Table(title=None, show_edge=False, pad_edge=False)
+    for column in ("clip", "status", "frames", "fps", "stages", "seconds"):
+        table.add_column(column, justify="right" if column in ("frames", "fps", "seconds") else "left")
+    for clip in batch.clips:
+        cached = sum(s.cached for s in clip.stages)
+        stages = f"{len(clip.stages)} ({cached} cached)" if clip.stages else "-"
+        status = "ok" if clip.status == "ok" else f"FAILED at {clip.stage}"
+        frames = str(clip.motion.get("frames", "")) if clip.motion else ""
+        fps = f"{clip.motion['fps']:.6g}" if clip.motion.get("fps") else ""
+        table.add_row(clip.clip, status, frames, fps, stages, f"{clip.seconds:.3f}")
+    console.print(table)
+    ok = len(batch.clips) - len(batch.failed)
+    if len(batch.clips) <= 10:
+        for clip in batch.clips:
+            for name in clip.outputs:
+                console.print(f"  {out_dir / clip.clip / name}", markup=False)
+    console.print(f"{ok} of {len(batch.clips)} clips done in {batch.seconds:.2f} s; results in {out_dir}/ (summary.json)")
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    walk = resources.files("mocap.configs").joinpath("motions/walk.bvh")
+    with resources.as_file(walk) as path:
+        return _run_inputs(args, [Path(path)])
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .batch import collect_inputs
+
+    inputs = collect_inputs(args.inputs)
+    if not inputs:
+        from .registry import readable_extensions
+
+        raise UsageError(f"no readable files in {', '.join(args.inputs)} (looked for {', '.join(sorted(readable_extensions()))})")
+    return _run_inputs(args, inputs)
+
+
+def _load_intermediate(path: Path, clip: str | None) -> dict[str, Any]:
+    from .artifacts import Clips, decode_artifacts
+    from .bundle import DamagedBundle, read_bundle
+
+    try:
+        artifacts = decode_artifacts(read_bundle(path))
+    except DamagedBundle as exc:
+        raise UsageError(f"{exc}; expected an intermediate written by `mocap stage`") from None
+    if "clips" in artifacts and "source" not in artifacts:
+        clips: Clips = artifacts.pop("clips")
+        if clip is None and len(clips.motions) > 1:
+            raise UsageError(f"{path} holds {len(clips.motions)} clips: choose one with --clip. Valid clips: {list(clips.names)}")
+        chosen = clips.motions[0] if clip is None else next((m for m in clips.motions if m.name == clip), None)
+        if chosen is None:
+            raise UsageError(f"Invalid clip {clip!r}. Valid clips: {list(clips.names)}")
+        artifacts["source"] = chosen
+    return artifacts
+
+
+def _cmd_stage(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .artifacts import FileSet, encode_artifacts
+    from .bundle import atomic_write_bytes, write_bundle
+    from .cache import file_digest
+    from .config import load_settings
+    from .registry import get_stage
+    from .stage import InputFile, StageContext
+
+    stage_cls = get_stage(args.name)
+    settings = load_settings(args.config, [*args.overrides, f'pipeline.stages=["{args.name}"]'])
+    config = build_stage_config(settings, args.name, stage_cls)
+    stage = stage_cls()
+    if not args.input.exists():
+        raise UsageError(f"{args.input}: no such file")
+    if "file" in stage.consumes:
+        available: dict[str, Any] = {"file": InputFile(args.input, file_digest(args.input))}
+    else:
+        available = _load_intermediate(args.input, args.clip)
+    warnings: list[str] = []
+    clip = args.clip or (available["source"].name if "source" in available else args.input.stem)
+    context = StageContext(clip=clip, input_path=args.input, rng=np.random.default_rng(settings.pipeline.seed),
+                           warn=warnings.append, progress=lambda done, total: None)
+    names = stage.inputs_for(config, available)
+    outputs = dict(stage.run({n: available[n] for n in names}, config, context))
+    err = _console(stderr=True)
+    for line in warnings:
+        err.print(f"warning: {line}", markup=False)
+    files = outputs.pop("files", None)
+    state = {**{k: v for k, v in available.items() if k != "file"}, **outputs}
+    if isinstance(files, FileSet):
+        args.out.mkdir(parents=True, exist_ok=True)
+        for name, data in files.files.items():
+            atomic_write_bytes(args.out / name, data)
+        print(f"{args.name}: wrote {', '.join(sorted(files.files))} to {args.out}/")
+        return 0
+    write_bundle(encode_artifacts(state), args.out)
+    print(f"{args.name}: wrote {args.out} ({', '.join(sorted(state))})")
+    return 0
+
+
+def build_stage_config(settings: Any, name: str, stage_cls: Any) -> Any:
+    from .schema import build_config
+
+    if name in settings.stage_configs:
+        return settings.stage_configs[name]
+    return build_config(stage_cls.Config, settings.raw.get("stages", {}).get(name, {}), f"stages.{name}")
+
+
+def _describe(path: Path) -> dict[str, Any]:
+    from .motion import Motion
+
+    if path.suffix.lower() == ".mcb":
+        artifacts = _load_intermediate(path, None)
+        motions = [v for k, v in artifacts.items() if isinstance(v, Motion)]
+        kind = "intermediate"
+    else:
+        from .config import load_settings
+        from .formats import ReadOptions
+        from .registry import reader_for
+
+        cfg = load_settings().config_of("import")
+        motions = reader_for(path)(path, ReadOptions(units=cfg.units, up_axis=cfg.up_axis), lambda _: None)
+        kind = motions[0].source.format
+    if not motions:
+        raise UsageError(f"{path}: holds no motion")
+    m = motions[0]
+    skel = m.skeleton
+    return {
+        "file": str(path),
+        "format": kind,
+        "clip": m.name,
+        "clips": [x.name for x in motions],
+        "joints": list(skel.names),
+        "parents": list(skel.parents),
+        "end_sites": [skel.names[p] for p in skel.end_site_parents],
+        "frames": m.num_frames,
+        "fps": m.fps,
+        "frame_time_s": str(m.frame_time_s),
+        "duration_s": m.duration_s,
+        "units": m.source.units,
+        "meters_per_unit": m.source.meters_per_unit,
+        "up_axis": m.source.up_axis,
+        "rotation_orders": sorted(set(o for o in m.source.rotation_orders if o)),
+    }
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    if not args.path.is_file():
+        raise UsageError(f"{args.path}: no such file")
+    info = _describe(args.path)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{info['file']}: {info['format']}, clip {info['clip']!r} ({len(info['clips'])} clip(s))")
+    print(f"  {info['frames']} frames at {info['fps']:.6g} fps ({info['duration_s']:.3f} s), units {info['units']} "
+          f"({info['meters_per_unit']:g} m), up {info['up_axis'].upper()}, rotation orders {', '.join(info['rotation_orders']) or '-'}")
+    children: dict[int, list[int]] = {}
+    for i, p in enumerate(info["parents"]):
+        children.setdefault(p, []).append(i)
+
+    def show(i: int, depth: int) -> None:
+        print("  " + "  " * depth + info["joints"][i])
+        for c in children.get(i, []):
+            show(c, depth + 1)
+
+    show(0, 0)
+    return 0
+
+
+def _cmd_cache(args: argparse.Namespace) -> int:
+    from .config import load_settings
+
+    settings = load_settings(args.config, args.overrides)
+    cache = _cache_for(args, settings)
+    if not cache.enabled:
+        raise UsageError("--no-cache: there is no cache to act on")
+    if args.action == "info":
+        info = cache.info()
+        print(f"cache {info.root}: {info.entries} entries, {info.bytes / (1 << 20):.1f} MiB")
+    elif args.action == "clear":
+        print(f"cache {cache.root}: removed {cache.clear()} entries")
+    else:
+        max_bytes = _parse_size(args.max_size) if args.max_size else None
+        removed, freed = cache.gc(max_bytes=max_bytes)
+        print(f"cache {cache.root}: removed {removed} entries ({freed / (1 << 20):.1f} MiB)")
+    return 0
+
+
+def _cmd_plugins(args: argparse.Namespace) -> int:
+    from .registry import formats, stages
+
+    listing = {
+        "stages": {n: {"version": c.version, "consumes": list(c.consumes), "produces": list(c.produces), "module": c.__module__}
+                   for n, c in stages().items()},
+        "formats": {n: {"extensions": list(f.extensions), "read": f.read is not None, "write": f.write is not None,
+                        "available": f.available, "missing": f.missing(), "description": f.description}
+                    for n, f in formats().items()},
+    }
+    if args.json:
+        print(json.dumps(listing, indent=2))
+        return 0
+    print("stages:")
+    for n, s in listing["stages"].items():
+        print(f"  {n:10s} v{s['version']:4s} {', '.join(s['consumes']) or '-'} -> {', '.join(s['produces']) or '-'}  ({s['module']})")
+    print("formats:")
+    for n, f in listing["formats"].items():
+        rw = "+".join(x for x, ok in (("read", f["read"]), ("write", f["write"])) if ok)
+        state = "" if f["available"] else f"  (needs {', '.join(f['missing'])})"
+        print(f"  {n:10s} {' '.join(f['extensions']):12s} {rw:10s} {f['description']}{state}")
+    return 0
+
+
+_COMMANDS = {"demo": _cmd_demo, "run": _cmd_run, "stage": _cmd_stage, "inspect": _cmd_inspect, "cache": _cmd_cache, "plugins": _cmd_plugins}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return _COMMANDS[args.command](args)
+    except MocapError as exc:
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        print(f"mocap: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("mocap: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: one line unless --debug
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        else:
+            print(f"mocap: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,176 @@
+"""The 18-bone rig definition: bones, masses, lengths, rest offsets, joint kinds and limits.
+
+Loaded from a rig preset (``configs/rig/paper18.toml``) and validated against the bone names and
+parents of :mod:`mocap.pipeline.conventions`. The physics stage builds the MuJoCo body from this;
+the map stage retargets onto its :meth:`Rig.skeleton`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from .conventions import RIG_BONES, RIG_PARENTS
+from .errors import ConfigError
+from .skeleton import Skeleton
+
+__all__ = ["Dof", "Bone", "Rig", "load_rig", "rig_presets"]
+
+JointKind = Literal["free", "ball", "universal", "hinge"]
+_DOF_COUNT = {"free": 0, "ball": 3, "universal": 2, "hinge": 1}
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Dof:
+    """One rotational degree of freedom: unit ``axis`` in the parent frame at rest, limits in rad."""
+
+    axis: tuple[float, float, float]
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class Bone:
+    name: str
+    parent: str | None
+    mass_kg: float
+    length_m: float
+    offset_m: tuple[float, float, float]
+    end_m: tuple[float, float, float] | None
+    joint: JointKind
+    dofs: tuple[Dof, ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Rig:
+    name: str
+    description: str
+    bones: tuple[Bone, ...]
+
+    @property
+    def total_mass_kg(self) -> float:
+        return float(sum(b.mass_kg for b in self.bones))
+
+    def bone(self, name: str) -> Bone:
+        for b in self.bones:
+            if b.name == name:
+                return b
+        raise ConfigError(f"Invalid bone name {name!r}. Valid names: {[b.name for b in self.bones]}")
+
+    def skeleton(self) -> Skeleton:
+        """The rig's rest skeleton (T-pose), bones in :data:`RIG_BONES` order."""
+        index = {b.name: i for i, b in enumerate(self.bones)}
+        sites = [(index[b.name], b.end_m) for b in self.bones if b.end_m is not None]
+        return Skeleton(
+            names=tuple(b.name for b in self.bones),
+            parents=tuple(-1 if b.parent is None else index[b.parent] for b in self.bones),
+            offsets_m=np.array([b.offset_m for b in self.bones]),
+            end_site_parents=tuple(i for i, _ in sites),
+            end_site_offsets_m=np.array([s for _, s in sites]).reshape(-1, 3),
+        )
+
+
+def rig_presets() -> list[str]:
+    folder = resources.files("mocap.configs").joinpath("rig")
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _vector(value: Any, where: str) -> tuple[float, float, float]:
+    if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+        raise ConfigError(f"{where}: expected three numbers, got {value!r}")
+    if not all(math.isfinite(v) for v in value):
+        raise ConfigError(f"{where}: expected finite numbers, got {value!r}")
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+def _number(table: dict[str, Any], key: str, where: str, *, positive: bool = False) -> float:
+    value = table.get(key)
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ConfigError(f"{where}.{key}: expected a number, got {value!r}")
+    if positive and not value > 0:
+        raise ConfigError(f"{where}.{key}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+def _dof(entry: Any, where: str) -> Dof:
+    if not isinstance(entry, dict) or set(entry) != {"axis", "limits"}:
+        raise ConfigError(f"{where}: expected {{ axis = \"x\", limits = [lower, upper] }}, got {entry!r}")
+    axis = entry["axis"]
+    if not isinstance(axis, str) or axis.lstrip("-") not in _AXES or axis.count("-") > 1:
+        raise ConfigError(f"{where}.axis: expected one of x, y, z, -x, -y, -z, got {axis!r}")
+    sign = -1.0 if axis.startswith("-") else 1.0
+    limits = entry["limits"]
+    if not (isinstance(limits, list) and len(limits) == 2 and all(isinstance(v, (int, float)) for v in limits)):
+        raise ConfigError(f"{where}.limits: expected [lower, upper] in radians, got {limits!r}")
+    lower, upper = float(limits[0]), float(limits[1])
+    if not lower <= upper or abs(lower) > math.pi or abs(upper) > math.pi:
+        raise ConfigError(f"{where}.limits: expected lower <= upper within [-pi, pi], got {limits!r}")
+    unit = _AXES[axis.lstrip("-")]
+    return Dof(axis=(sign * unit[0], sign * unit[1], sign * unit[2]), lower=lower, upper=upper)
+
+
+def load_rig(preset: str | Path = "paper18") -> Rig:
+    """A rig from a preset name in ``configs/rig/`` or a path to a rig TOML file."""
+    path = Path(preset)
+    if path.suffix == ".toml":
+        where = str(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read rig ({exc.strerror or exc})") from None
+    else:
+        names = rig_presets()
+        if str(preset) not in names:
+            raise ConfigError(f"Invalid rig preset {str(preset)!r}. Valid presets: {names}")
+        where = f"configs/rig/{preset}.toml"
+        text = resources.files("mocap.configs").joinpath(f"rig/{preset}.toml").read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: invalid TOML: {exc}") from None
+    bones_table = data.get("bones")
+    if not isinstance(bones_table, dict):
+        raise ConfigError(f"{where}: expected [bones.NAME] tables")
+    if set(bones_table) != set(RIG_BONES):
+        missing = sorted(set(RIG_BONES) - set(bones_table))
+        extra = sorted(set(bones_table) - set(RIG_BONES))
+        raise ConfigError(f"{where}: bones must be exactly the 18 rig bones; missing {missing}, unknown {extra}")
+    bones = []
+    for name in RIG_BONES:
+        table = bones_table[name]
+        at = f"{where}: bones.{name}"
+        allowed = {"parent", "mass_kg", "length_m", "offset_m", "end_m", "joint", "dofs"}
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            raise ConfigError(f"{at}: unknown keys {unknown}. Valid keys: {sorted(allowed)}")
+        parent = table.get("parent", "") or None
+        if parent != RIG_PARENTS[name]:
+            raise ConfigError(f"{at}.parent: expected {RIG_PARENTS[name]!r}, got {parent!r}")
+        joint = table.get("joint")
+        if joint not in _DOF_COUNT:
+            raise ConfigError(f"{at}.joint: expected one of {list(_DOF_COUNT)}, got {joint!r}")
+        if (joint == "free") != (parent is None):
+            raise ConfigError(f"{at}.joint: the root and only the root has a free joint, got {joint!r}")
+        dofs = tuple(_dof(d, f"{at}.dofs[{i}]") for i, d in enumerate(table.get("dofs", [])))
+        if len(dofs) != _DOF_COUNT[joint]:
+            raise ConfigError(f"{at}.dofs: a {joint} joint has {_DOF_COUNT[joint]} DOFs, got {len(dofs)}")
+        bones.append(
+            Bone(
+                name=name,
+                parent=parent,
+                mass_kg=_number(table, "mass_kg", at, positive=True),
+                length_m=_number(table, "length_m", at, positive=True),
+                offset_m=_vector(table.get("offset_m"), f"{at}.offset_m"),
+                end_m=None if "end_m" not in table else _vector(table["end_m"], f"{at}.end_m"),
+                joint=joint,
+                dofs=dofs,
+            )
+        )
+    return Rig(name=str(data.get("name", path.stem)), description=str(data.get("description", "")), bones=tuple(bones))

@@ -1,0 +1,98 @@
+"""The stage contract: what a plug-in stage is and what it is given.
+
+A stage is a small class::
+
+    class Smooth(Stage):
+        name = "smooth"                 # as listed in [pipeline] stages and [stages.smooth]
+        version = "1"                   # bump when outputs change for the same inputs and config
+        consumes = ("source",)          # artifact names it reads
+        produces = ("source",)          # artifact names it returns (may replace what it read)
+
+        @dataclass(frozen=True, kw_only=True)
+        class Config:                   # every field has a default; unknown keys are rejected
+            window: int = 5
+
+        def run(self, inputs, config, context):
+            return {"source": smoothed(inputs["source"], config.window)}
+
+registered under the ``mocap.stages`` entry-point group of its distribution::
+
+    [project.entry-points."mocap.stages"]
+    smooth = "my_package.smooth:Smooth"
+
+Artifacts named by the built-in stages: ``file`` (:class:`InputFile`, given to the first stage),
+``clips`` (the import stage's :class:`~mocap.pipeline.artifacts.Clips`, split by the runner into
+one ``source`` motion per clip), ``source`` (the clip as read), ``rig`` (the clip on the 18-bone
+rig, from ``map``; replaced by the simulated motion from ``track``), ``files``
+(:class:`~mocap.pipeline.artifacts.FileSet` from ``export``). Return values must be registered
+artifact types (:func:`~mocap.pipeline.artifacts.register_artifact`), so the cache can store them.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = ["Stage", "StageContext", "InputFile"]
+
+
+@dataclass(frozen=True)
+class InputFile:
+    """The input file of a clip: its path and content digest (SHA-256)."""
+
+    path: Path
+    digest: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class StageContext:
+    """What the runner gives a stage besides its inputs and config.
+
+    Attributes:
+        clip: the clip's name ('' for the stage that reads the file).
+        input_path: the input file the clip came from.
+        rng: the stage's own random generator, seeded from ``pipeline.seed`` and the stage key, so
+            reruns are reproducible. Stages never use global random state.
+        warn: report a non-fatal problem (one line); it lands in report.json and on the console.
+        progress: report progress of long work, ``progress(done, total)``.
+    """
+
+    clip: str
+    input_path: Path
+    rng: np.random.Generator
+    warn: Callable[[str], None]
+    progress: Callable[[int, int], None]
+
+
+class Stage(ABC):
+    """Base class of every pipeline stage (see the module docstring)."""
+
+    name: ClassVar[str]
+    version: ClassVar[str]
+    consumes: ClassVar[tuple[str, ...]] = ()
+    produces: ClassVar[tuple[str, ...]] = ()
+    Config: ClassVar[type]
+
+    def inputs_for(self, config: Any, available: Mapping[str, Any]) -> tuple[str, ...]:
+        """Names of the artifacts this run reads, among ``available`` (default: ``consumes``).
+
+        Stages whose inputs depend on their config (export's ``skeleton``) override this; only the
+        named artifacts enter the cache key and are loaded.
+        """
+        return tuple(n for n in self.consumes if n in available)
+
+    def fingerprint(self, config: Any, context: "StageContext") -> Mapping[str, str]:
+        """Extra facts that change this stage's output and so belong in its cache key (default none).
+
+        The import stage gives its reader's name and version; export its writers' and the clip name.
+        """
+        return {}
+
+    @abstractmethod
+    def run(self, inputs: Mapping[str, Any], config: Any, context: StageContext) -> Mapping[str, Any]:
+        """Compute this stage's outputs (named artifacts) from its inputs."""

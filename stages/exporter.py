@@ -1,0 +1,77 @@
+"""The ``export`` stage: write the clip with every configured writer."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from mocap.pipeline.artifacts import FileSet
+from mocap.pipeline.errors import ConfigError, PluginError
+from mocap.pipeline.formats import WriteOptions
+from mocap.pipeline.registry import get_format, writer_for
+from mocap.pipeline.stage import Stage, StageContext
+
+__all__ = ["ExportStage"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExportConfig:
+    """``[stages.export]``.
+
+    Attributes:
+        formats: writer names (``mocap plugins`` lists them).
+        skeleton: "rig" (the 18-bone rig motion, when a ``map`` stage made one) or "source" (the
+            input's own skeleton). Without ``map`` in the pipeline both mean the imported skeleton.
+        units: "source" (the unit the input was read in; meters for the rig) or a unit name.
+        up_axis: "source", "y" or "z".
+    """
+
+    formats: tuple[str, ...] = ("bvh",)
+    skeleton: Literal["rig", "source"] = "rig"
+    units: str = "source"
+    up_axis: Literal["source", "y", "z"] = "source"
+
+    def __post_init__(self) -> None:
+        if not self.formats:
+            raise ConfigError("stages.export.formats: expected at least one format, got an empty list")
+        if len(set(self.formats)) != len(self.formats):
+            raise ConfigError(f"stages.export.formats: a format is listed twice in {list(self.formats)}")
+        for name in self.formats:
+            try:
+                get_format(name, for_writing=True)
+            except PluginError as exc:
+                raise ConfigError(f"stages.export.formats: {exc}") from None
+
+
+class ExportStage(Stage):
+    """Write the clip as files named ``<clip>.<ext>``."""
+
+    name = "export"
+    version = "1"
+    consumes = ("rig", "source")
+    produces = ("files",)
+    Config = ExportConfig
+
+    def inputs_for(self, config: ExportConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
+        if config.skeleton == "rig" and "rig" in available:
+            return ("rig",)
+        return ("source",)
+
+    def fingerprint(self, config: ExportConfig, context: StageContext) -> Mapping[str, str]:
+        writers = ",".join(f"{n}@{get_format(n).version}" for n in config.formats)
+        return {"writers": writers, "clip": context.clip}
+
+    def run(self, inputs: Mapping[str, Any], config: ExportConfig, context: StageContext) -> Mapping[str, Any]:
+        motion = inputs["rig"] if "rig" in inputs else inputs["source"]
+        options = WriteOptions(units=config.units, up_axis=config.up_axis)
+        files: dict[str, bytes] = {}
+        with tempfile.TemporaryDirectory(prefix="mocap-export-") as tmp:
+            for name in config.formats:
+                fmt, write = writer_for(name)
+                target = Path(tmp) / f"{context.clip}{fmt.extensions[0]}"
+                for written in write(motion, target, options, context.warn):
+                    files[written.name] = written.read_bytes()
+        return {"files": FileSet(files)}
