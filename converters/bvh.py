@@ -87,7 +87,9 @@ class _Header:
         return InputError(self.path, message, line=line if line is not None else self._line())
 
     def _line(self) -> int:
-        return self.tokens[self.pos][1] if self.pos < len(self.tokens) else self.last_line
+        if self.pos < len(self.tokens):
+            return self.tokens[self.pos][1]
+        return self.tokens[-1][1] if self.tokens else self.last_line  # the end: the last line with text
 
     def rest_of_line(self, line: int, index: int) -> str:
         """The text after token ``index`` of line ``line``."""

@@ -126,7 +126,7 @@ def _console(stderr: bool = False) -> Any:
 
     stream = sys.stderr if stderr else sys.stdout
     # Logs (not a terminal) get wide lines rather than names cut to 80 columns.
-    return Console(stderr=stderr, highlight=False, width=None if stream.isatty() else 200)
+    return Console(stderr=stderr, highlight=False, soft_wrap=True, width=None if stream.isatty() else 200)
 
 
 def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:

@@ -1,0 +1,36 @@
+# mocap: `make demo` and `make test` set everything up on a fresh machine (Python 3.11+, pip, gcc).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+SOURCES := pyproject.toml setup.py converters/_bvhscan.c
+
+.PHONY: demo test bench clean
+
+# The package, editable, with its C scanner built in place.
+$(VENV)/.base: $(SOURCES)
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip setuptools wheel
+	$(PY) -m pip install --quiet -e .
+	@touch $@
+
+# Test dependencies, including Blender's bpy (about 370 MB) as an independent BVH oracle.
+$(VENV)/.test: $(VENV)/.base
+	$(PY) -m pip install --quiet -e ".[test,oracle]"
+	@touch $@
+
+$(VENV)/.bench: $(VENV)/.base
+	$(PY) -m pip install --quiet -e ".[bench]"
+	@touch $@
+
+demo: $(VENV)/.base
+	$(VENV)/bin/mocap demo -o demo-out
+
+test: $(VENV)/.test
+	$(PY) -m pytest
+
+bench: $(VENV)/.bench
+	$(PY) benchmarks/bvh_read.py
+	$(PY) benchmarks/cache_rerun.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info demo-out converters/*.so

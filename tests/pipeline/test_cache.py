@@ -1,0 +1,101 @@
+"""The content-addressed cache: reruns load every stage, an export change reruns only export,
+damaged entries are rebuilt, writes are atomic, gc trims by size."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from mocap.pipeline.batch import collect_inputs, run_batch
+from mocap.pipeline.cache import Cache
+from mocap.pipeline.config import load_settings
+
+from ..conftest import BVH_DIR, run_cli
+
+FILES = [BVH_DIR / "cmu_cgspeed_09_03_run.bvh", BVH_DIR / "bvhtoolbox_walk01.bvh"]
+
+
+def stage_flags(summary: dict) -> dict[str, list[str]]:
+    return {r["clip"]: r["cached_stages"] for r in summary["results"]}
+
+
+def test_second_run_loads_every_stage_and_writes_identical_outputs(tmp_path: Path, cache_dir: Path) -> None:
+    out = tmp_path / "out"
+    first = run_cli("run", *FILES, "-o", out, "--cache-dir", cache_dir)
+    assert first.returncode == 0, first.stderr
+    one = json.loads((out / "summary.json").read_text())
+    assert one["stage_runs"] == {"cached": 0, "computed": 4}
+    written = {p: p.read_bytes() for p in out.glob("*/*.bvh")}
+    second = run_cli("run", *FILES, "-o", out, "--cache-dir", cache_dir)
+    assert second.returncode == 0
+    two = json.loads((out / "summary.json").read_text())
+    assert two["stage_runs"] == {"cached": 4, "computed": 0}
+    assert stage_flags(two) == {"cmu_cgspeed_09_03_run": ["import", "export"], "bvhtoolbox_walk01": ["import", "export"]}
+    assert {p: p.read_bytes() for p in out.glob("*/*.bvh")} == written
+
+
+def test_changing_an_export_option_reruns_only_export(tmp_path: Path, cache_dir: Path) -> None:
+    out = tmp_path / "out"
+    assert run_cli("run", *FILES, "-o", out, "--cache-dir", cache_dir).returncode == 0
+    result = run_cli("run", *FILES, "-o", out, "--cache-dir", cache_dir, "--set", "stages.export.units=m")
+    assert result.returncode == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert stage_flags(summary) == {"cmu_cgspeed_09_03_run": ["import"], "bvhtoolbox_walk01": ["import"]}
+    assert "OFFSET 0 1.03511 0" in (out / "bvhtoolbox_walk01" / "bvhtoolbox_walk01.bvh").read_text()
+
+
+def test_damaged_entry_is_a_miss_and_is_rebuilt(tmp_path: Path, cache_dir: Path) -> None:
+    settings = load_settings()
+    cache = Cache(cache_dir)
+    inputs = collect_inputs([FILES[0]])
+    run_batch(inputs, settings, cache, tmp_path / "a")
+    entries = sorted(cache_dir.glob("*/*.mcb"))
+    assert len(entries) == 2
+    for entry in entries:  # cut every entry in half
+        data = entry.read_bytes()
+        entry.write_bytes(data[: len(data) // 2])
+    batch = run_batch(inputs, settings, Cache(cache_dir), tmp_path / "b")
+    assert batch.clips[0].status == "ok"
+    assert [s.cached for s in batch.clips[0].stages] == [False, False]
+    assert (tmp_path / "b" / "cmu_cgspeed_09_03_run" / "cmu_cgspeed_09_03_run.bvh").read_bytes() == \
+        (tmp_path / "a" / "cmu_cgspeed_09_03_run" / "cmu_cgspeed_09_03_run.bvh").read_bytes()
+    again = run_batch(inputs, settings, Cache(cache_dir), tmp_path / "c")
+    assert [s.cached for s in again.clips[0].stages] == [True, True]
+
+
+def test_no_temporary_files_are_left_behind(tmp_path: Path, cache_dir: Path) -> None:
+    run_batch(collect_inputs(FILES), load_settings(), Cache(cache_dir), tmp_path / "out")
+    leftovers = [p for p in [*cache_dir.rglob("*"), *(tmp_path / "out").rglob("*")] if p.name.endswith(".tmp")]
+    assert leftovers == []
+
+
+def test_cache_info_clear_and_gc(tmp_path: Path, cache_dir: Path) -> None:
+    assert run_cli("run", *FILES, "-o", tmp_path / "out", "--cache-dir", cache_dir).returncode == 0
+    info = run_cli("cache", "info", "--cache-dir", cache_dir)
+    assert info.returncode == 0 and "4 entries" in info.stdout
+    entries = sorted(cache_dir.glob("*/*.mcb"), key=lambda p: p.stat().st_size)
+    for i, entry in enumerate(entries):  # make them old, the largest the least recently used
+        os.utime(entry, (1000.0 + i, 1000.0 + (len(entries) - i)))
+    total = sum(p.stat().st_size for p in entries)
+    keep = total - entries[-1].stat().st_size
+    gc = run_cli("cache", "gc", "--max-size", str(keep), "--cache-dir", cache_dir)
+    assert gc.returncode == 0 and "removed 1 entries" in gc.stdout
+    assert not entries[-1].exists() and all(p.exists() for p in entries[:-1])
+    cleared = run_cli("cache", "clear", "--cache-dir", cache_dir)
+    assert "removed 3 entries" in cleared.stdout and list(cache_dir.glob("*/*.mcb")) == []
+    bad = run_cli("cache", "gc", "--max-size", "lots", "--cache-dir", cache_dir)
+    assert bad.returncode == 2 and "expected a size such as 500M" in bad.stderr
+
+
+@pytest.mark.parametrize("jobs", ["2"])
+def test_parallel_batch_gives_the_same_outputs(tmp_path: Path, cache_dir: Path, jobs: str) -> None:
+    serial = run_cli("run", *FILES, "-o", tmp_path / "serial", "--no-cache")
+    parallel = run_cli("run", *FILES, "-o", tmp_path / "parallel", "-j", jobs, "--cache-dir", cache_dir)
+    assert serial.returncode == parallel.returncode == 0
+    for f in FILES:
+        a = (tmp_path / "serial" / f.stem / f"{f.stem}.bvh").read_bytes()
+        b = (tmp_path / "parallel" / f.stem / f"{f.stem}.bvh").read_bytes()
+        assert a == b

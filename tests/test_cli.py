@@ -1,0 +1,89 @@
+"""The mocap command line: demo, run, stage, inspect, exit codes and plain output in logs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mocap.converters.bvh import read_bvh
+from mocap.pipeline import world_positions
+
+from .conftest import BVH_DIR, run_cli
+
+RUN = BVH_DIR / "cmu_cgspeed_09_03_run.bvh"
+
+
+def test_demo_runs_the_default_pipeline_and_says_where(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    result = run_cli("demo", "-o", out, "--cache-dir", tmp_path / "cache")
+    assert result.returncode == 0, result.stderr
+    exported = out / "walk" / "walk.bvh"
+    assert str(exported) in result.stdout
+    (motion,) = read_bvh(exported)
+    assert motion.num_frames == 401 and motion.skeleton.num_joints == 18
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["succeeded"] == 1 and summary["failed"] == 0
+    report = json.loads((out / "walk" / "report.json").read_text())
+    assert [s["name"] for s in report["stages"]] == ["import", "export"] and report["motion"]["fps"] == 50.0
+
+
+def test_run_output_is_plain_when_not_a_terminal(tmp_path: Path) -> None:
+    result = run_cli("run", BVH_DIR, "-o", tmp_path / "out", "--cache-dir", tmp_path / "cache")
+    assert result.returncode == 0, result.stderr
+    assert "\x1b[" not in result.stdout and "\r" not in result.stdout  # no progress bar, no colour codes
+    assert "8 of 8 clips done" in result.stdout
+    for path in BVH_DIR.glob("*.bvh"):
+        assert (tmp_path / "out" / path.stem / f"{path.stem}.bvh").is_file()
+
+
+def test_inspect_json_has_the_documented_keys() -> None:
+    result = run_cli("inspect", RUN, "--json")
+    assert result.returncode == 0
+    info = json.loads(result.stdout)
+    assert {"joints", "parents", "frames", "fps", "units", "up_axis"} <= set(info)
+    assert info["frames"] == 129 and info["units"] == "cmu" and info["up_axis"] == "y"
+    assert info["joints"][0] == "Hips" and info["parents"][0] == -1 and len(info["joints"]) == len(info["parents"]) == 31
+    assert abs(info["fps"] - 1 / 0.0083333) < 1e-9
+    text = run_cli("inspect", RUN)
+    assert text.returncode == 0 and "129 frames" in text.stdout and "LeftUpLeg" in text.stdout
+
+
+def test_single_stages_chain_through_intermediates(tmp_path: Path) -> None:
+    intermediate = tmp_path / "run.mcb"
+    first = run_cli("stage", "import", RUN, "-o", intermediate)
+    assert first.returncode == 0, first.stderr
+    info = json.loads(run_cli("inspect", intermediate, "--json").stdout)
+    assert info["format"] == "intermediate" and info["frames"] == 129
+    second = run_cli("stage", "export", intermediate, "-o", tmp_path / "exported", "--set", "stages.export.units=m")
+    assert second.returncode == 0, second.stderr
+    (motion,) = read_bvh(tmp_path / "exported" / "cmu_cgspeed_09_03_run.bvh")
+    (original,) = read_bvh(RUN)
+    assert motion.source.units == "m"
+    assert np.abs(world_positions(motion) - world_positions(original)).max() < 1e-6
+
+
+def test_usage_errors_exit_2(tmp_path: Path) -> None:
+    missing = run_cli("run", tmp_path / "nope.bvh", "-o", tmp_path / "out")
+    assert missing.returncode == 2 and "no such file or folder" in missing.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    nothing = run_cli("run", empty, "-o", tmp_path / "out")
+    assert nothing.returncode == 2 and "no readable files" in nothing.stderr
+    junk = tmp_path / "junk.mcb"
+    junk.write_bytes(b"not a bundle")
+    bad = run_cli("stage", "export", junk, "-o", tmp_path / "x")
+    assert bad.returncode == 2 and "expected an intermediate written by `mocap stage`" in bad.stderr
+    unknown = run_cli("stage", "smooth", RUN, "-o", tmp_path / "x.mcb")
+    assert unknown.returncode == 2 and "Invalid stage 'smooth': not installed. Available stages: ['export', 'import']" in unknown.stderr
+
+
+def test_debug_shows_the_traceback_only_when_asked(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.bvh"
+    bad.write_text("HIERARCHY\nROOT a\n{\n")
+    quiet = run_cli("stage", "import", bad, "-o", tmp_path / "x.mcb")
+    assert quiet.returncode == 1 and "Traceback" not in quiet.stderr
+    assert quiet.stderr.strip() == f"mocap: error: {bad}:3: unexpected end of the hierarchy, expected '}}'"
+    loud = run_cli("stage", "import", bad, "-o", tmp_path / "x.mcb", "--debug")
+    assert loud.returncode == 1 and "Traceback" in loud.stderr
