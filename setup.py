@@ -12,7 +12,7 @@ setup(
             "mocap.converters._bvhscan",
             sources=["converters/_bvhscan.c"],
             optional=True,
-            extra_compile_args=["-O2"],
+            extra_compile_args=["-O3", "-fno-math-errno"],
         )
     ]
 )

@@ -1,7 +1,7 @@
 /*
  * Fast scanner for the MOTION block of a BVH file.
  *
- * scan(data, channels, columns, axes) -> (values, rows, quats, error, line, where)
+ * scan(data, channels, columns, axes) -> (values, rows, quats, error, line, where, peak)
  *
  *   data     bytes-like: the text after the "Frame Time:" line
  *   channels values per frame line
@@ -14,6 +14,7 @@
  *            degrees ("ZXY" is Rz * Rx * Ry)
  *   error    0 ok; 1 line `line` holds `where` values instead of `channels`; 2 the token at byte
  *            offset `where` (on line `line`) is not a number
+ *   peak     the largest absolute value, NaN when any value is NaN
  *
  * Blank lines are skipped. Decimal numbers with at most 19 significant digits and an exponent within
  * +-22 are converted exactly (correctly rounded) without strtod; everything else (nan, inf, long
@@ -34,6 +35,14 @@ static const double POW10[23] = {
     1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
     1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
 
+
+/* Character classes: 1 = whitespace other than newline, 2 = newline. */
+static unsigned char CLASS[256];
+
+static void init_classes(void) {
+    CLASS[' '] = CLASS['\t'] = CLASS['\r'] = CLASS['\v'] = CLASS['\f'] = 1;
+    CLASS['\n'] = 2;
+}
 
 /* Parse one token [s, e). Returns 0 on success. */
 static int parse_token(const char *s, const char *e, double *out) {
@@ -94,14 +103,6 @@ static int parse_token(const char *s, const char *e, double *out) {
     return 0;
 }
 
-/* Character classes: 1 = whitespace other than newline, 2 = newline. */
-static unsigned char CLASS[256];
-
-static void init_classes(void) {
-    CLASS[' '] = CLASS['\t'] = CLASS['\r'] = CLASS['\v'] = CLASS['\f'] = 1;
-    CLASS['\n'] = 2;
-}
-
 typedef struct {
     const char *begin, *end;     /* starts at a line start; ends after a newline, or at the end */
     Py_ssize_t channels, joints;
@@ -111,6 +112,7 @@ typedef struct {
     double *quats;
     Py_ssize_t bound;            /* newlines in the chunk, + 1: no more rows than that */
     Py_ssize_t nrows, lines;
+    double peak;                 /* largest |value| seen; NaN when a value is NaN */
     int error;
     Py_ssize_t error_line, where;
 } Chunk;
@@ -136,11 +138,63 @@ static void quaternions(const double *row, const Chunk *k, double *out) {
     }
 }
 
+/* Parse the number starting at *pp, which ends at whitespace or `end`, in one pass: the common
+ * decimal case never looks at a byte twice. Moves *pp past the token. Returns 0 on success. */
+static inline int parse_number(const char **pp, const char *end, double *out) {
+    const char *s = *pp, *p = s;
+    int negative = 0;
+    if (*p == '-') { negative = 1; p++; }
+    else if (*p == '+') p++;
+    uint64_t mantissa = 0;
+    int digits = 0, exp10 = 0, any = 0, exact = 1;
+    while (p < end && (unsigned)(*p - '0') < 10) {
+        unsigned d = (unsigned)(*p - '0');
+        any = 1;
+        if (digits < 19) { if (mantissa || d) { mantissa = mantissa * 10 + d; digits++; } }
+        else { exp10++; if (d) exact = 0; }
+        p++;
+    }
+    if (p < end && *p == '.') {
+        p++;
+        while (p < end && (unsigned)(*p - '0') < 10) {
+            unsigned d = (unsigned)(*p - '0');
+            any = 1;
+            if (digits < 19) { if (mantissa || d) { mantissa = mantissa * 10 + d; digits++; } exp10--; }
+            else if (d) exact = 0;
+            p++;
+        }
+    }
+    if (any && p < end && (*p == 'e' || *p == 'E')) {
+        const char *q = p + 1;
+        int eneg = 0, evalue = 0, edigits = 0;
+        if (q < end && (*q == '-' || *q == '+')) { eneg = (*q == '-'); q++; }
+        while (q < end && (unsigned)(*q - '0') < 10) {
+            if (evalue < 100000) evalue = evalue * 10 + (*q - '0');
+            edigits++;
+            q++;
+        }
+        if (edigits) { exp10 += eneg ? -evalue : evalue; p = q; }
+    }
+    if (any && exact && (p == end || CLASS[(unsigned char)*p]) && mantissa < ((uint64_t)1 << 53) &&
+        exp10 >= -22 && exp10 <= 22) {
+        double v = (double)mantissa;
+        v = exp10 < 0 ? v / POW10[-exp10] : v * POW10[exp10];
+        *out = negative ? -v : v;
+        *pp = p;
+        return 0;
+    }
+    /* Anything else (nan, inf, long mantissas, junk): find the token's end and ask strtod. */
+    while (p < end && !CLASS[(unsigned char)*p]) p++;
+    *pp = p;
+    return parse_token(s, p, out);
+}
+
 static void scan_chunk(Chunk *k) {
     const char *p = k->begin, *end = k->end;
     const Py_ssize_t channels = k->channels;
     Py_ssize_t line = 0, on_line = 0, nrows = 0;
     double *row = k->values;
+    double peak = 0.0;
     while (p < end) {
         unsigned char cls = CLASS[(unsigned char)*p];
         if (cls == 2) {
@@ -157,10 +211,8 @@ static void scan_chunk(Chunk *k) {
             continue;
         }
         if (cls) { p++; continue; }
-        const char *s = p;
-        while (p < end && !CLASS[(unsigned char)*p]) p++;
         if (on_line >= channels) {
-            Py_ssize_t count = on_line + 1;
+            Py_ssize_t count = on_line;
             while (p < end && *p != '\n') {
                 while (p < end && CLASS[(unsigned char)*p] == 1) p++;
                 if (p < end && *p != '\n') { count++; while (p < end && !CLASS[(unsigned char)*p]) p++; }
@@ -168,9 +220,14 @@ static void scan_chunk(Chunk *k) {
             k->error = 1; k->error_line = line; k->where = count;
             goto out;
         }
-        if (parse_token(s, p, &row[on_line])) {
+        const char *s = p;
+        if (parse_number(&p, end, &row[on_line])) {
             k->error = 2; k->error_line = line; k->where = (Py_ssize_t)(s - k->begin);
             goto out;
+        }
+        {
+            double a = fabs(row[on_line]);
+            if (!(a <= peak)) peak = (a != a || peak != peak) ? NAN : a; /* NaN sticks */
         }
         on_line++;
     }
@@ -183,6 +240,7 @@ static void scan_chunk(Chunk *k) {
 out:
     k->nrows = nrows;
     k->lines = line;
+    k->peak = peak;
 }
 
 static void *scan_thread(void *arg) { scan_chunk((Chunk *)arg); return NULL; }
@@ -255,7 +313,11 @@ static PyObject *scan(PyObject *self, PyObject *args) {
     Py_BEGIN_ALLOW_THREADS
     pthread_t threads[MAX_CHUNKS];
     int started[MAX_CHUNKS] = {0};
-    for (int i = 1; i < nchunks; i++) started[i] = pthread_create(&threads[i], NULL, scan_thread, &chunks[i]) == 0;
+    pthread_attr_t attr;
+    pthread_attr_init(&attr);
+    pthread_attr_setstacksize(&attr, 1 << 16); /* the scanner needs almost no stack */
+    for (int i = 1; i < nchunks; i++) started[i] = pthread_create(&threads[i], &attr, scan_thread, &chunks[i]) == 0;
+    pthread_attr_destroy(&attr);
     scan_chunk(&chunks[0]);
     for (int i = 1; i < nchunks; i++) {
         if (started[i]) pthread_join(threads[i], NULL);
@@ -265,8 +327,10 @@ static PyObject *scan(PyObject *self, PyObject *args) {
 
     int error = 0;
     Py_ssize_t error_line = 0, where = 0, line_base = 0, nrows = 0;
+    double peak = 0.0;
     for (int i = 0; i < nchunks; i++) {
         Chunk *k = &chunks[i];
+        if (!(k->peak <= peak)) peak = (k->peak != k->peak || peak != peak) ? NAN : k->peak;
         if (k->error) {
             error = k->error;
             error_line = line_base + k->error_line;
@@ -289,7 +353,7 @@ static PyObject *scan(PyObject *self, PyObject *args) {
         _PyBytes_Resize(&rows_bytes, nrows * (Py_ssize_t)sizeof(int32_t)) < 0 ||
         _PyBytes_Resize(&quats_bytes, nrows * joints * 4 * (Py_ssize_t)sizeof(double)) < 0)
         goto done;
-    result = Py_BuildValue("(NNNinn)", values_bytes, rows_bytes, quats_bytes, error, error_line, where);
+    result = Py_BuildValue("(NNNinnd)", values_bytes, rows_bytes, quats_bytes, error, error_line, where, peak);
     values_bytes = rows_bytes = quats_bytes = NULL;
 done:
     Py_XDECREF(values_bytes);
@@ -302,7 +366,7 @@ done:
 }
 
 static PyMethodDef methods[] = {
-    {"scan", scan, METH_VARARGS, "scan(data, channels, columns, axes) -> (values, rows, quats, error, line, where)"},
+    {"scan", scan, METH_VARARGS, "scan(data, channels, columns, axes) -> (values, rows, quats, error, line, where, peak)"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -13,7 +13,9 @@ _WHITESPACE = np.zeros(256, dtype=bool)
 _WHITESPACE[[9, 10, 11, 12, 13, 32]] = True
 
 
-def scan(data: bytes, channels: int, columns: np.ndarray, axes: np.ndarray) -> tuple[bytes, bytes, bytes, int, int, int]:
+def scan(
+    data: bytes, channels: int, columns: np.ndarray, axes: np.ndarray
+) -> tuple[bytes, bytes, bytes, int, int, int, float]:
     """Parse whitespace-separated numbers, ``channels`` per non-blank line, and make quaternions."""
     raw = np.frombuffer(data, dtype=np.uint8)
     space = _WHITESPACE[raw]
@@ -24,15 +26,16 @@ def scan(data: bytes, channels: int, columns: np.ndarray, axes: np.ndarray) -> t
     wrong = np.flatnonzero(counts != channels)
     if wrong.size:
         i = int(wrong[0])
-        return b"", b"", b"", 1, int(lines[i]), int(counts[i])
+        return b"", b"", b"", 1, int(lines[i]), int(counts[i]), 0.0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         values = np.fromstring(bytes(data).decode("latin-1"), sep=" ")  # type: ignore[call-overload]
     if values.size != starts.size:
         bad = int(starts[values.size]) if values.size < starts.size else int(starts[-1])
-        return b"", b"", b"", 2, int(token_lines[min(values.size, starts.size - 1)]), bad
+        return b"", b"", b"", 2, int(token_lines[min(values.size, starts.size - 1)]), bad, 0.0
     quats = rotations(values, channels, columns, axes)
-    return values.tobytes(), lines.astype(np.int32).tobytes(), quats, 0, 0, 0
+    peak = float(np.max(np.abs(values))) if values.size else 0.0  # NaN propagates
+    return values.tobytes(), lines.astype(np.int32).tobytes(), quats, 0, 0, 0, peak
 
 
 def rotations(values: np.ndarray, channels: int, columns: np.ndarray, axes: np.ndarray) -> bytes:

@@ -18,6 +18,8 @@ Zposition Zrotation Xrotation Yrotation`` on the root and ``Zrotation Xrotation 
 from __future__ import annotations
 
 import math
+import mmap
+import os
 import re
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -186,13 +188,14 @@ class _Header:
                 raise self.error(f"expected OFFSET, CHANNELS, JOINT, End Site or '}}', got {token[:40]!r}", tline)
 
 
-def _check_bytes(path: Path, data: bytes) -> bytes:
-    if not data[:4096].strip() and not data.strip():
+def _check_bytes(path: Path, data: bytes | mmap.mmap) -> bytes | mmap.mmap:
+    head = data[:4096]
+    if not head.strip() and not bytes(data).strip():
         raise InputError(path, "file is empty", line=1)
-    if b"\x00" in data[:4096]:
+    if b"\x00" in head:
         raise InputError(path, "not a BVH file: binary data (NUL bytes)", line=1)
-    if b"\n" not in data and b"\r" in data:
-        data = data.replace(b"\r", b"\n")  # classic Mac line endings
+    if data.find(b"\n") < 0 and data.find(b"\r") >= 0:
+        return bytes(data).replace(b"\r", b"\n")  # classic Mac line endings
     return data
 
 
@@ -217,15 +220,27 @@ def read_bvh(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
     """Read a BVH file into one clip in meters, +Y up. Raises InputError naming file and line."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as handle:
+            size = os.fstat(handle.fileno()).st_size
+            # Large files are mapped rather than copied; the scanner reads the pages in place.
+            mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) if size > (1 << 20) else None
+            data: bytes | mmap.mmap = mapped if mapped is not None else handle.read()
     except OSError as exc:
         raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
+    try:
+        return _read_data(path, data, options, warn)
+    finally:
+        if mapped is not None:
+            mapped.close()
+
+
+def _read_data(path: Path, data: bytes | mmap.mmap, options: ReadOptions, warn: Warn) -> list[Motion]:
     data = _check_bytes(path, data)
     match = _MOTION_RE.search(data)
     nodes = _Header(path, _decode(data[: match.start()] if match else data)).parse()
     if match is None:
-        raise InputError(path, "no MOTION section after the hierarchy", line=data.count(b"\n") + 1)
-    line = data.count(b"\n", 0, match.start()) + 2  # the line after MOTION
+        raise InputError(path, "no MOTION section after the hierarchy", line=bytes(data).count(b"\n") + 1)
+    line = data[: match.start()].count(b"\n") + 2  # the line after MOTION
     pos = data.find(b"\n", match.end())
     pos = len(data) if pos < 0 else pos + 1
     while pos < len(data) and data[pos] in b" \t\r\n":  # blank lines before Frames:
@@ -249,21 +264,26 @@ def read_bvh(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
     if channel_count == 0:
         raise InputError(path, "the hierarchy declares no channels", line=nodes[0].line)
     plan = _ChannelPlan(nodes)
-    block = memoryview(data)[time_match.end() :]
-    values_bytes, rows_bytes, quats_bytes, error, bad_line, where = _scanner.scan(
-        block, channel_count, plan.rot_columns, plan.rot_axes
-    )
+    with memoryview(data) as view:
+        block = view[time_match.end() :]
+        try:
+            values_bytes, rows_bytes, quats_bytes, error, bad_line, where, peak = _scanner.scan(
+                block, channel_count, plan.rot_columns, plan.rot_axes
+            )
+            bad_token = bytes(block[where : where + 40]) if error == 2 else b""
+        finally:
+            block.release()
     if error == 1:
         raise InputError(
             path, f"expected {channel_count} values on this frame line (one per channel), got {where}", line=data_line + bad_line
         )
     if error == 2:
-        token = bytes(block[where : where + 40]).split()[0].decode("latin-1")
+        token = bad_token.split()[0].decode("latin-1")
         raise InputError(path, f"expected a number, got {token!r}", line=data_line + bad_line)
     values = np.frombuffer(values_bytes, dtype=np.float64).reshape(-1, channel_count)
     if values.shape[0] == 0:
         raise InputError(path, "MOTION has no frame data", line=data_line)
-    if not (-_MAX_ABS_VALUE <= values.min() and values.max() <= _MAX_ABS_VALUE):  # NaN fails too
+    if not peak <= _MAX_ABS_VALUE:  # NaN fails too
         row, col = (int(x) for x in np.argwhere(~(np.abs(values) <= _MAX_ABS_VALUE))[0])
         row_line = int(np.frombuffer(rows_bytes, dtype=np.int32)[row])
         raise InputError(path, f"value {values[row, col]!r} in channel {col + 1} is not a usable number", line=data_line + row_line)
