@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .bundle import Bundle, DamagedBundle, read_bundle, read_bundle_meta, write_bundle
+from .bundle import Bundle, DamagedBundle, atomic_write_bytes, read_bundle, read_bundle_meta, write_bundle
 from .errors import CacheError
 
 __all__ = ["Cache", "CacheInfo", "default_cache_dir", "stage_key", "file_digest"]
@@ -87,6 +87,29 @@ class Cache:
             raise CacheError(f"{self.root}: cannot create the cache folder ({exc.strerror or exc})") from None
         return self.root
 
+    def digest(self, path: Path) -> str:
+        """SHA-256 of a file's bytes, remembered by (path, size, mtime, inode) so that an unchanged
+        input is not read again on a rerun. Without a cache folder it is always computed."""
+        path = Path(path)
+        stat = path.stat()
+        if self.root is None:
+            return file_digest(path)
+        ident = [str(path.resolve()), stat.st_size, stat.st_mtime_ns, stat.st_ino]
+        record = self.root / "digests" / f"{hashlib.sha256(ident[0].encode()).hexdigest()}.json"
+        try:
+            saved = json.loads(record.read_bytes())
+            if saved["ident"] == ident:
+                return str(saved["sha256"])
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        value = file_digest(path)
+        try:
+            self._ensure_root()
+            atomic_write_bytes(record, json.dumps({"ident": ident, "sha256": value}).encode(), durable=False)
+        except (OSError, CacheError):
+            pass  # remembering is an optimisation only
+        return value
+
     def contains(self, key: str) -> bool:
         return self.root is not None and self._path(key).is_file()
 
@@ -146,14 +169,19 @@ class Cache:
                     if entry.is_file():
                         yield entry
 
+    def _digest_records(self) -> Iterator[os.DirEntry[str]]:
+        folder = None if self.root is None else self.root / "digests"
+        if folder is not None and folder.is_dir():
+            yield from (e for e in os.scandir(folder) if e.is_file())
+
     def info(self) -> CacheInfo:
         entries = [e for e in self._entries() if e.name.endswith(_SUFFIX)]
         return CacheInfo(root=str(self.root), entries=len(entries), bytes=sum(e.stat().st_size for e in entries))
 
     def clear(self) -> int:
-        """Remove every entry; returns how many were removed."""
+        """Remove every entry (and the remembered input digests); returns how many entries went."""
         removed = 0
-        for entry in list(self._entries()):
+        for entry in list(self._entries()) + list(self._digest_records()):
             self._discard(Path(entry.path))
             removed += entry.name.endswith(_SUFFIX)
         return removed

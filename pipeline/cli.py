@@ -230,8 +230,6 @@ def _load_intermediate(path: Path, clip: str | None) -> dict[str, Any]:
 
 
 def _cmd_stage(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from .artifacts import FileSet, encode_artifacts
     from .bundle import atomic_write_bytes, write_bundle
     from .cache import file_digest
@@ -251,8 +249,7 @@ def _cmd_stage(args: argparse.Namespace) -> int:
         available = _load_intermediate(args.input, args.clip)
     warnings: list[str] = []
     clip = args.clip or (available["source"].name if "source" in available else args.input.stem)
-    context = StageContext(clip=clip, input_path=args.input, rng=np.random.default_rng(settings.pipeline.seed),
-                           warn=warnings.append, progress=lambda done, total: None)
+    context = StageContext(clip=clip, input_path=args.input, warn=warnings.append, seed=settings.pipeline.seed)
     names = stage.inputs_for(config, available)
     outputs = dict(stage.run({n: available[n] for n in names}, config, context))
     err = _console(stderr=True)

@@ -13,19 +13,16 @@ import json
 import time
 import traceback
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from .artifacts import Clips, FileSet, decode_artifacts, encode_artifacts
+from .artifacts import FileSet, decode_artifacts, encode_artifacts
 from .bundle import atomic_write_bytes
-from .cache import Cache, file_digest, stage_key
+from .cache import Cache, stage_key
 from .config import Settings
 from .errors import MocapError
-from .motion import Motion
 from .registry import get_stage
 from .stage import InputFile, Stage, StageContext
 
@@ -92,20 +89,8 @@ def output_dir_name(label: str, path: Path, clip: str, clip_count: int) -> str:
     return f"{label}{suffix}"
 
 
-def _motion_summary(motion: Motion) -> dict[str, Any]:
-    return {
-        "frames": motion.num_frames,
-        "fps": motion.fps,
-        "duration_s": motion.duration_s,
-        "joints": motion.skeleton.num_joints,
-        "units": motion.source.units,
-        "up_axis": motion.source.up_axis,
-        "format": motion.source.format,
-    }
-
-
 def _summary_from_meta(entry: Mapping[str, Any]) -> dict[str, Any]:
-    """The same summary as :func:`_motion_summary`, from a cached clip's metadata."""
+    """Frames, fps, duration, joints, units of a clip, from its metadata in the import entry."""
     frame_time = Fraction(entry["frame_time_s"])
     frames = int(entry["frames"])
     return {
@@ -132,22 +117,30 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.split())
 
 
+@dataclass
+class _Outcome:
+    """One stage's result: its record, its outputs as lazy artifacts, and its cache entry's meta."""
+
+    record: StageRecord
+    outputs: dict[str, _Lazy]
+    meta: Mapping[str, Any]
+
+
 def _run_stage(
     stage: Stage,
     settings: Settings,
     cache: Cache,
     available: dict[str, _Lazy],
     context: StageContext,
-    record_warning: Callable[[str], None],
     debug: bool,
-) -> tuple[StageRecord, dict[str, _Lazy]]:
-    """Run (or load) one stage; returns its record and its outputs as lazy artifacts."""
+) -> _Outcome:
+    """Run (or load) one stage. ``context.warn`` receives its warnings, replayed from the cache on a hit."""
     config = settings.config_of(stage.name)
     names = stage.inputs_for(config, available)
-    missing = [n for n in stage.consumes if n not in available and n in names]
-    if missing or not names and stage.consumes:
-        want = missing or list(stage.consumes)
-        raise _Failure(stage.name, f"stage {stage.name!r} needs {want}; the stages before it produce {sorted(available)}")
+    missing = [n for n in names if n not in available]
+    if missing or (stage.consumes and not names):
+        raise _Failure(stage.name, f"stage {stage.name!r} needs {missing or list(stage.consumes)}; "
+                                   f"the stages before it produce {sorted(available)}")
     try:
         fingerprint = dict(stage.fingerprint(config, context))
     except MocapError as exc:
@@ -159,70 +152,79 @@ def _run_stage(
         {**{n: available[n].key for n in names}, **{f"+{k}": v for k, v in fingerprint.items()}},
     )
     started = time.perf_counter()
+    run_context = replace(context, seed_key=key)
+
+    def compute() -> dict[str, Any]:
+        try:
+            inputs = {n: available[n].get() for n in names}
+            return dict(stage.run(inputs, config, run_context))
+        except _Failure:
+            raise
+        except MocapError as exc:
+            raise _Failure(stage.name, _one_line(exc)) from None
+        except Exception as exc:  # a bug in a stage: reported for this clip, the batch goes on
+            raise _Failure(stage.name, _one_line(exc), traceback.format_exc() if debug else None) from None
+
     meta = cache.load_meta(key)
     if meta is not None:
         for line in meta.get("warnings", []):
-            record_warning(line)
+            context.warn(line)
         entry: dict[str, Any] = {}
 
         def load_all() -> dict[str, Any]:
             if not entry:
                 bundle = cache.load(key)
-                if bundle is None:  # removed or damaged since: compute again
-                    entry.update(_compute())
-                else:
-                    entry.update(decode_artifacts(bundle))
+                entry.update(compute() if bundle is None else decode_artifacts(bundle))  # gone since: recompute
             return entry
 
-        def _compute() -> dict[str, Any]:
-            inputs = {n: available[n].get() for n in names}
-            return dict(stage.run(inputs, config, context))
-
-        outputs = {
-            name: _Lazy(_sub_key(key, name), loader=(lambda n=name: load_all()[n]))
-            for name in meta.get("artifacts", {})
-        }
-        return StageRecord(stage.name, stage.version, key, True, time.perf_counter() - started), outputs
+        outputs = {name: _Lazy(_sub_key(key, name), loader=lambda n=name: load_all()[n]) for name in meta.get("artifacts", {})}
+        return _Outcome(StageRecord(stage.name, stage.version, key, True, time.perf_counter() - started), outputs, meta)
 
     warnings: list[str] = []
 
     def warn(line: str) -> None:
         warnings.append(line)
-        record_warning(line)
+        context.warn(line)
 
-    run_context = StageContext(
-        clip=context.clip, input_path=context.input_path, rng=context.rng, warn=warn, progress=context.progress
-    )
-    try:
-        inputs = {n: available[n].get() for n in names}
-        produced = dict(stage.run(inputs, config, run_context))
-    except _Failure:
-        raise
-    except MocapError as exc:
-        raise _Failure(stage.name, _one_line(exc)) from None
-    except Exception as exc:  # a bug in a stage: reported for this clip, the batch goes on
-        raise _Failure(stage.name, _one_line(exc), traceback.format_exc() if debug else None) from None
+    run_context = replace(run_context, warn=warn)
+    produced = compute()
     unexpected = sorted(set(produced) - set(stage.produces))
     if unexpected:
         raise _Failure(stage.name, f"stage {stage.name!r} returned {unexpected}, which it does not declare in produces")
+    bundle = encode_artifacts(produced, {"warnings": warnings, "stage": stage.name})
     try:
-        cache.store(key, encode_artifacts(produced, {"warnings": warnings, "stage": stage.name}))
+        cache.store(key, bundle)
     except MocapError as exc:
-        record_warning(f"cache: {exc}")
+        context.warn(f"cache: {exc}")
     outputs = {name: _Lazy(_sub_key(key, name), value=value) for name, value in produced.items()}
-    return StageRecord(stage.name, stage.version, key, False, time.perf_counter() - started), outputs
+    return _Outcome(StageRecord(stage.name, stage.version, key, False, time.perf_counter() - started), outputs, bundle.meta)
 
 
-def _write_outputs(files: FileSet, folder: Path) -> list[str]:
-    written = []
+def _outputs_current(folder: Path, files_key: str) -> list[str] | None:
+    """The output names when OUT/<clip> already holds exactly what ``files_key`` names, untouched
+    since it was written (size and modification time as recorded in its report.json)."""
+    try:
+        previous = json.loads((folder / "report.json").read_bytes())
+        state = previous["output_state"]
+        if state["files_key"] != files_key:
+            return None
+        for name, (size, mtime_ns) in state["files"].items():
+            stat = (folder / name).stat()
+            if stat.st_size != size or stat.st_mtime_ns != mtime_ns:
+                return None
+        return sorted(state["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _write_outputs(files: FileSet, folder: Path) -> dict[str, list[int]]:
+    """Write every file atomically (leaving identical ones untouched); returns name -> [size, mtime_ns]."""
+    state = {}
     for name, data in sorted(files.files.items()):
         atomic_write_bytes(folder / name, data, skip_identical=True)
-        written.append(name)
-    return written
-
-
-def _rng(seed: int, key: str) -> np.random.Generator:
-    return np.random.default_rng([seed, int(key[:16], 16)])
+        stat = (folder / name).stat()
+        state[name] = [stat.st_size, stat.st_mtime_ns]
+    return state
 
 
 def run_input(
@@ -240,84 +242,78 @@ def run_input(
     path = Path(path)
     stages = [get_stage(name)() for name in settings.pipeline.stages]
     head = ClipResult(clip=label, input=str(path))
+
+    def fail(result: ClipResult, stage: str, reason: str, tb: str | None = None) -> None:
+        result.status, result.stage, result.reason, result.traceback = "failed", stage, reason, tb
+
     try:
-        digest = file_digest(path)
+        digest = cache.digest(path)
     except OSError as exc:
-        head.status, head.stage, head.reason = "failed", stages[0].name, f"{path}: cannot read ({exc.strerror or exc})"
+        fail(head, stages[0].name, f"{path}: cannot read ({exc.strerror or exc})")
         head.seconds = time.perf_counter() - started
         return [head]
 
     first = stages[0]
-    context = StageContext(
-        clip=label,
-        input_path=path,
-        rng=_rng(settings.pipeline.seed, digest),
-        warn=head.warnings.append,
-        progress=progress,
-    )
+    base = StageContext(clip=label, input_path=path, warn=head.warnings.append, progress=progress, seed=settings.pipeline.seed)
     try:
         if "file" not in first.consumes:
             raise _Failure(first.name, f"the first stage must read the input file; {first.name!r} consumes {list(first.consumes)}")
-        record, outputs = _run_stage(
-            first, settings, cache, {"file": _Lazy(digest, value=InputFile(path, digest))}, context, head.warnings.append, debug
-        )
-        head.stages.append(record)
-        if "clips" not in outputs:
+        outcome = _run_stage(first, settings, cache, {"file": _Lazy(digest, value=InputFile(path, digest))}, base, debug)
+        head.stages.append(outcome.record)
+        if "clips" not in outcome.outputs:
             raise _Failure(first.name, f"stage {first.name!r} produced no clips")
-        clip_meta = cache.load_meta(record.key) if record.cached else None
-        if clip_meta is not None:
-            clip_entries = clip_meta["artifacts"]["clips"]["meta"]["clips"]
-            clip_names = [c["name"] for c in clip_entries]
-        else:
-            clips: Clips = outputs["clips"].get()
-            clip_names = list(clips.names)
+        clip_entries = outcome.meta["artifacts"]["clips"]["meta"]["clips"]
     except _Failure as failure:
-        head.status, head.stage, head.reason, head.traceback = "failed", failure.stage, failure.reason, failure.tb
+        fail(head, failure.stage, failure.reason, failure.tb)
         head.seconds = time.perf_counter() - started
         _write_report(out_root / label, head)
         return [head]
 
     results: list[ClipResult] = []
-    clips_lazy = outputs["clips"]
-    for index, clip_name in enumerate(clip_names):
-        out_name = output_dir_name(label, path, clip_name, len(clip_names))
-        result = ClipResult(clip=out_name, input=str(path), stages=list(head.stages), warnings=list(head.warnings))
+    clips = outcome.outputs["clips"]
+    shared_seconds = time.perf_counter() - started
+    for index, entry in enumerate(clip_entries):
         clip_started = time.perf_counter()
-        available = {"source": _Lazy(_sub_key(clips_lazy.key, clip_name), loader=lambda i=index: clips_lazy.get().motions[i])}
+        out_name = output_dir_name(label, path, entry["name"], len(clip_entries))
+        result = ClipResult(clip=out_name, input=str(path), stages=list(head.stages), warnings=list(head.warnings),
+                            motion=_summary_from_meta(entry))
+        available = {"source": _Lazy(_sub_key(clips.key, entry["name"]), loader=lambda i=index: clips.get().motions[i])}
+        output_state: dict[str, Any] | None = None
         try:
             for stage in stages[1:]:
-                stage_context = StageContext(
-                    clip=out_name,
-                    input_path=path,
-                    rng=_rng(settings.pipeline.seed, available["source"].key),
-                    warn=result.warnings.append,
-                    progress=progress,
-                )
-                record, produced = _run_stage(stage, settings, cache, available, stage_context, result.warnings.append, debug)
-                result.stages.append(record)
-                available.update(produced)
+                context = replace(base, clip=out_name, warn=result.warnings.append)
+                step = _run_stage(stage, settings, cache, available, context, debug)
+                result.stages.append(step.record)
+                available.update(step.outputs)
             if "files" in available:
                 folder = out_root / out_name
-                result.outputs = _write_outputs(available["files"].get(), folder)
-            if clip_meta is not None:
-                result.motion = _summary_from_meta(clip_entries[index])
-            else:
-                result.motion = _motion_summary(clips_lazy.get().motions[index])
+                files = available["files"]
+                current = _outputs_current(folder, files.key)
+                if current is not None:
+                    result.outputs = current
+                    output_state = json.loads((folder / "report.json").read_bytes())["output_state"]
+                else:
+                    written = _write_outputs(files.get(), folder)
+                    result.outputs = sorted(written)
+                    output_state = {"files_key": files.key, "files": written}
         except _Failure as failure:
-            result.status, result.stage, result.reason, result.traceback = "failed", failure.stage, failure.reason, failure.tb
+            fail(result, failure.stage, failure.reason, failure.tb)
         except MocapError as exc:
-            result.status, result.stage, result.reason = "failed", "output", _one_line(exc)
+            fail(result, "output", _one_line(exc))
         except OSError as exc:
-            result.status, result.stage, result.reason = "failed", "output", f"{out_root / out_name}: {exc.strerror or exc}"
-        result.seconds = head.seconds + (time.perf_counter() - clip_started) + (clip_started - started if index == 0 else 0.0)
-        _write_report(out_root / out_name, result)
+            fail(result, "output", f"{out_root / out_name}: {exc.strerror or exc}")
+        result.seconds = (time.perf_counter() - clip_started) + (shared_seconds if index == 0 else 0.0)
+        _write_report(out_root / out_name, result, output_state)
         results.append(result)
     return results
 
 
-def _write_report(folder: Path, result: ClipResult) -> None:
+def _write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None) -> None:
+    data = result.to_json()
+    if output_state is not None:
+        data["output_state"] = output_state
     try:
-        atomic_write_bytes(folder / "report.json", json.dumps(result.to_json(), indent=2).encode("utf-8"), durable=False)
+        atomic_write_bytes(folder / "report.json", json.dumps(data, indent=2).encode("utf-8"), durable=False)
     except OSError:
         pass  # the summary still carries the result
 
@@ -329,4 +325,3 @@ def results_from_json(items: list[Mapping[str, Any]]) -> list[ClipResult]:
         data["stages"] = [StageRecord(**s) for s in data.get("stages", [])]
         out.append(ClipResult(**data))
     return out
-

@@ -33,6 +33,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -54,19 +55,26 @@ class StageContext:
     """What the runner gives a stage besides its inputs and config.
 
     Attributes:
-        clip: the clip's name ('' for the stage that reads the file).
+        clip: the clip's output name.
         input_path: the input file the clip came from.
-        rng: the stage's own random generator, seeded from ``pipeline.seed`` and the stage key, so
-            reruns are reproducible. Stages never use global random state.
+        seed: ``pipeline.seed``.
+        seed_key: the stage's cache key (hex); with ``seed`` it seeds :attr:`rng`.
         warn: report a non-fatal problem (one line); it lands in report.json and on the console.
         progress: report progress of long work, ``progress(done, total)``.
     """
 
     clip: str
     input_path: Path
-    rng: np.random.Generator
     warn: Callable[[str], None]
-    progress: Callable[[int, int], None]
+    progress: Callable[[int, int], None] = lambda done, total: None
+    seed: int = 0
+    seed_key: str = "0"
+
+    @cached_property
+    def rng(self) -> np.random.Generator:
+        """The stage's own random generator, seeded from ``pipeline.seed`` and the stage key, so a
+        rerun draws the same numbers. Stages never use global random state."""
+        return np.random.default_rng([self.seed, int(self.seed_key[:16] or "0", 16)])
 
 
 class Stage(ABC):
