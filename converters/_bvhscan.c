@@ -44,56 +44,12 @@ static void init_classes(void) {
     CLASS['\n'] = 2;
 }
 
-/* Parse one token [s, e). Returns 0 on success. */
+/* The slow path for one token [s, e): strtod on a terminated copy; it must consume all of it.
+ * Handles what parse_number leaves (nan, inf, long mantissas, large exponents). 0 on success. */
 static int parse_token(const char *s, const char *e, double *out) {
-    const char *p = s;
-    int negative = 0;
-    if (p < e && (*p == '-' || *p == '+')) {
-        negative = (*p == '-');
-        p++;
-    }
-    uint64_t mantissa = 0;
-    int digits = 0;       /* significant digits taken into mantissa */
-    int any_digit = 0;
-    int exp10 = 0;
-    while (p < e && (unsigned)(*p - '0') < 10) {
-        any_digit = 1;
-        if (mantissa == 0 && *p == '0') { p++; continue; }
-        if (digits < 19) { mantissa = mantissa * 10 + (uint64_t)(*p - '0'); digits++; }
-        else { exp10++; if (*p != '0') digits = 99; }
-        p++;
-    }
-    if (p < e && *p == '.') {
-        p++;
-        while (p < e && (unsigned)(*p - '0') < 10) {
-            any_digit = 1;
-            if (mantissa == 0 && *p == '0') { exp10--; p++; continue; }
-            if (digits < 19) { mantissa = mantissa * 10 + (uint64_t)(*p - '0'); digits++; exp10--; }
-            else if (*p != '0') digits = 99;
-            p++;
-        }
-    }
-    if (any_digit && p < e && (*p == 'e' || *p == 'E')) {
-        const char *q = p + 1;
-        int eneg = 0, evalue = 0, edigits = 0;
-        if (q < e && (*q == '-' || *q == '+')) { eneg = (*q == '-'); q++; }
-        while (q < e && (unsigned)(*q - '0') < 10) {
-            if (evalue < 100000) evalue = evalue * 10 + (*q - '0');
-            edigits++;
-            q++;
-        }
-        if (edigits) { exp10 += eneg ? -evalue : evalue; p = q; }
-    }
-    if (any_digit && p == e && digits <= 19 && mantissa < ((uint64_t)1 << 53) && exp10 >= -22 && exp10 <= 22) {
-        double v = (double)mantissa;
-        v = exp10 < 0 ? v / POW10[-exp10] : v * POW10[exp10];
-        *out = negative ? -v : v;
-        return 0;
-    }
-    /* Slow path: strtod on a terminated copy. */
     char buffer[128];
     size_t n = (size_t)(e - s);
-    if (n >= sizeof(buffer)) return 1;
+    if (n == 0 || n >= sizeof(buffer)) return 1;
     memcpy(buffer, s, n);
     buffer[n] = '\0';
     char *end = NULL;

@@ -155,6 +155,8 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     def on_result(result: Any) -> None:
         if result.status != "ok":
             err.print(f"[red]FAILED[/red] {result.input}: {result.stage}: {result.reason}", markup=True, highlight=False)
+            if args.debug and result.traceback:
+                err.print(result.traceback, markup=False)
         for line in result.warnings:
             err.print(f"[yellow]warning[/yellow] {result.clip}: {line}", markup=True, highlight=False)
         if progress is not None and task is not None and result.input not in done_inputs:
