@@ -6,6 +6,7 @@ store it without pickle. Built-in kinds:
 - ``"clips"``: :class:`Clips`, the motions read from one input file (the ``import`` stage's output).
 - ``"motion"``: one :class:`~mocap.pipeline.Motion`.
 - ``"files"``: :class:`FileSet`, named output files (the ``export`` stage's output).
+- ``"report"``: :class:`Report`, JSON facts a stage adds to the clip's report.json under its name.
 
 A plug-in package adds a kind with :func:`register_artifact`.
 """
@@ -25,7 +26,7 @@ from .errors import MocapError
 from .motion import Motion, SourceInfo
 from .skeleton import Skeleton
 
-__all__ = ["Clips", "FileSet", "register_artifact", "encode_artifacts", "decode_artifacts", "artifact_kind"]
+__all__ = ["Clips", "FileSet", "Report", "register_artifact", "encode_artifacts", "decode_artifacts", "artifact_kind"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,23 @@ class FileSet:
             if not name or "/" in name or "\\" in name or name in (".", ".."):
                 raise MocapError(f"file set: invalid file name {name!r}")
         object.__setattr__(self, "files", MappingProxyType(dict(self.files)))
+
+
+@dataclass(frozen=True)
+class Report:
+    """JSON-compatible facts for report.json (a stage's output named ``tracking`` lands there as
+    ``"tracking": {...}``)."""
+
+    data: Mapping[str, Any]
+
+    def __post_init__(self) -> None:
+        import json
+
+        try:
+            json.dumps(self.data, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise MocapError(f"report: expected JSON-compatible values, got {exc}") from None
+        object.__setattr__(self, "data", MappingProxyType(dict(self.data)))
 
 
 _Encoder = Callable[[Any, str, dict[str, Any], dict[str, np.ndarray], dict[str, bytes]], None]
@@ -175,6 +193,15 @@ def _decode_files(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.
     return FileSet({name: files[prefix + name] for name in meta["names"]})
 
 
+def _encode_report(report: Report, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+    meta["data"] = dict(report.data)
+
+
+def _decode_report(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Report:
+    return Report(meta["data"])
+
+
 register_artifact("motion", Motion, _encode_motion, _decode_motion)
+register_artifact("report", Report, _encode_report, _decode_report)
 register_artifact("clips", Clips, _encode_clips, _decode_clips)
 register_artifact("files", FileSet, _encode_files, _decode_files)

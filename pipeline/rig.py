@@ -20,7 +20,7 @@ from .conventions import RIG_BONES, RIG_PARENTS
 from .errors import ConfigError
 from .skeleton import Skeleton
 
-__all__ = ["Dof", "Bone", "Rig", "load_rig", "rig_presets"]
+__all__ = ["Dof", "Shape", "Control", "Bone", "Rig", "load_rig", "rig_presets"]
 
 JointKind = Literal["free", "ball", "universal", "hinge"]
 _DOF_COUNT = {"free": 0, "ball": 3, "universal": 2, "hinge": 1}
@@ -37,6 +37,30 @@ class Dof:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Shape:
+    """A bone's collision shape, in the bone's frame.
+
+    ``capsule``: from the bone's origin to its child's origin (or its tip), ``radius_m``;
+    the hip's runs across, between the two hip joints. ``head``: a sphere of ``radius_m`` above the
+    neck's tip. ``box``: ``half_extents_m`` around ``center_m``.
+    """
+
+    type: Literal["capsule", "head", "box"]
+    radius_m: float = 0.0
+    half_extents_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    center_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Control:
+    """PD servo of a bone's joint, per DOF: stiffness kp (N m / rad), damping ratio, torque limit."""
+
+    stiffness_nm_per_rad: float
+    damping_ratio: float
+    torque_limit_nm: float
+
+
+@dataclass(frozen=True, kw_only=True)
 class Bone:
     name: str
     parent: str | None
@@ -46,6 +70,8 @@ class Bone:
     end_m: tuple[float, float, float] | None
     joint: JointKind
     dofs: tuple[Dof, ...]
+    shape: Shape | None = None
+    control: Control | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,6 +142,35 @@ def _dof(entry: Any, where: str) -> Dof:
     return Dof(axis=(sign * unit[0], sign * unit[1], sign * unit[2]), lower=lower, upper=upper)
 
 
+def _shape(entry: Any, where: str) -> Shape:
+    if not isinstance(entry, dict) or entry.get("type") not in ("capsule", "head", "box"):
+        raise ConfigError(f"{where}: expected {{ type = \"capsule\" | \"head\" | \"box\", ... }}, got {entry!r}")
+    allowed = {"capsule": {"type", "radius_m"}, "head": {"type", "radius_m"}, "box": {"type", "half_extents_m", "center_m"}}[entry["type"]]
+    unknown = sorted(set(entry) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown} for a {entry['type']}. Valid keys: {sorted(allowed)}")
+    if entry["type"] == "box":
+        half = _vector(entry.get("half_extents_m"), f"{where}.half_extents_m")
+        if min(half) <= 0:
+            raise ConfigError(f"{where}.half_extents_m: expected positive sizes, got {list(half)}")
+        return Shape(type="box", half_extents_m=half, center_m=_vector(entry.get("center_m", [0, 0, 0]), f"{where}.center_m"))
+    return Shape(type=entry["type"], radius_m=_number(entry, "radius_m", where, positive=True))
+
+
+def _control(entry: Any, where: str) -> Control:
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: expected {{ stiffness_nm_per_rad, damping_ratio, torque_limit_nm }}, got {entry!r}")
+    allowed = {"stiffness_nm_per_rad", "damping_ratio", "torque_limit_nm"}
+    unknown = sorted(set(entry) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown}. Valid keys: {sorted(allowed)}")
+    return Control(
+        stiffness_nm_per_rad=_number(entry, "stiffness_nm_per_rad", where, positive=True),
+        damping_ratio=_number(entry, "damping_ratio", where, positive=True),
+        torque_limit_nm=_number(entry, "torque_limit_nm", where, positive=True),
+    )
+
+
 def load_rig(preset: str | Path = "paper18") -> Rig:
     """A rig from a preset name in ``configs/rig/`` or a path to a rig TOML file."""
     path = Path(preset)
@@ -146,7 +201,7 @@ def load_rig(preset: str | Path = "paper18") -> Rig:
     for name in RIG_BONES:
         table = bones_table[name]
         at = f"{where}: bones.{name}"
-        allowed = {"parent", "mass_kg", "length_m", "offset_m", "end_m", "joint", "dofs"}
+        allowed = {"parent", "mass_kg", "length_m", "offset_m", "end_m", "joint", "dofs", "shape", "control"}
         unknown = sorted(set(table) - allowed)
         if unknown:
             raise ConfigError(f"{at}: unknown keys {unknown}. Valid keys: {sorted(allowed)}")
@@ -171,6 +226,8 @@ def load_rig(preset: str | Path = "paper18") -> Rig:
                 end_m=None if "end_m" not in table else _vector(table["end_m"], f"{at}.end_m"),
                 joint=joint,
                 dofs=dofs,
+                shape=None if "shape" not in table else _shape(table["shape"], f"{at}.shape"),
+                control=None if "control" not in table else _control(table["control"], f"{at}.control"),
             )
         )
     return Rig(name=str(data.get("name", path.stem)), description=str(data.get("description", "")), bones=tuple(bones))

@@ -51,6 +51,7 @@ class ClipResult:
     outputs: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     motion: dict[str, Any] = field(default_factory=dict)
+    reports: dict[str, Any] = field(default_factory=dict)  # e.g. "tracking": {...} from the track stage
     seconds: float = 0.0
     traceback: str | None = None
 
@@ -58,6 +59,7 @@ class ClipResult:
         data = asdict(self)
         if data["traceback"] is None:
             del data["traceback"]
+        data.update(data.pop("reports"))
         return data
 
 
@@ -285,6 +287,9 @@ def run_input(
                 step = _run_stage(stage, settings, cache, available, context, debug)
                 result.stages.append(step.record)
                 available.update(step.outputs)
+                for name, entry in step.meta.get("artifacts", {}).items():
+                    if entry["kind"] == "report":  # JSON kept in the entry's metadata: no load needed
+                        result.reports[name] = entry["meta"]["data"]
             if "files" in available:
                 folder = out_root / out_name
                 files = available["files"]
@@ -323,5 +328,8 @@ def results_from_json(items: list[Mapping[str, Any]]) -> list[ClipResult]:
     for item in items:
         data = dict(item)
         data["stages"] = [StageRecord(**s) for s in data.get("stages", [])]
+        known = {f for f in ClipResult.__dataclass_fields__}
+        data["reports"] = {k: data.pop(k) for k in list(data) if k not in known}
+        data.pop("output_state", None)
         out.append(ClipResult(**data))
     return out

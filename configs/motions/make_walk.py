@@ -28,7 +28,7 @@ STRIDE_M = 1.2  # distance a foot travels per cycle
 STANCE = 0.62  # fraction of the cycle a foot is on the ground
 SWING_PITCH = math.radians(20.0)  # toes down early in the swing, up before the foot lands
 CLEARANCE_M = 0.09  # ankle lift in mid swing
-FOOT_X_M = 0.095  # ankles' distance from the walking line
+FOOT_X_M = 0.088  # ankles under the hip joints: a one-axis ankle then keeps the foot flat
 ANKLE_HEIGHT_M = 0.075  # ankle above the ground with the foot flat
 MAX_REACH = 0.985  # the knee never locks straight
 
@@ -148,11 +148,11 @@ def _pose(rig, skeleton, index, t, w, mid, speed, left_ankle, left_pitch, right_
     frames = t.shape[0]
     hip_height = skeleton.offsets_m[0, 1] - drop
     pelvis = np.zeros((frames, 3))
-    pelvis[:, 0] = 0.022 * np.cos(w - mid)  # over the left foot at its mid-stance
+    pelvis[:, 0] = 0.01 * np.cos(w - mid)  # toward the left foot at its mid-stance
     pelvis[:, 1] = hip_height + 0.018 * np.cos(2.0 * (w - mid))
     pelvis[:, 2] = speed * t
     yaw = math.radians(5.0) * np.cos(w - mid + math.pi / 2.0)  # pelvis turns with the swinging leg
-    roll = math.radians(3.0) * np.cos(w - mid)
+    roll = math.radians(1.5) * np.cos(w - mid)
     pelvis_rot = rot_y(yaw) @ rot_z(roll) @ rot_x(np.full(frames, math.radians(4.0)))
 
     world = np.zeros((frames, len(names), 3, 3))

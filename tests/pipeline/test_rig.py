@@ -46,10 +46,14 @@ def test_bones_masses_lengths_match_table_one() -> None:
 def test_joint_limits_match_table_two() -> None:
     rig = load_rig("paper18")
     for bone in rig.bones:
-        if kind(bone.name) in TABLE_II:
+        if kind(bone.name) == "foot":
+            # Table II's ankle pitch first; the subtalar roll beside it is a documented addition.
+            assert (bone.dofs[0].lower, bone.dofs[0].upper) == TABLE_II["foot"][0]
+            assert [(d.lower, d.upper) for d in bone.dofs[1:]] == [(-0.35, 0.35)]
+        elif kind(bone.name) in TABLE_II:
             assert [(d.lower, d.upper) for d in bone.dofs] == TABLE_II[kind(bone.name)], bone.name
     kinds = {b.name: b.joint for b in rig.bones}
-    assert kinds["left_lower_leg"] == "hinge" and kinds["left_foot"] == "hinge" and kinds["left_lower_arm"] == "hinge"
+    assert kinds["left_lower_leg"] == "hinge" and kinds["left_lower_arm"] == "hinge" and kinds["left_foot"] == "universal"
     assert kinds["left_upper_leg"] == "ball" and kinds["hip"] == "free"
 
 

@@ -1,0 +1,67 @@
+"""The track stage's speed against a bare ``mj_step`` loop over the same compiled model and steps.
+
+For each clip: the stage's simulation time (control loop included: targets, levels, the assist,
+contact bookkeeping) and a bare loop that only calls ``mj_step(model, data, nstep=k)`` as many times
+on the same model, in one run. Prints both, the real-time factor (simulated seconds per wall second)
+and the overhead ratio; the last line is ``realtime_factor=<x> overhead_vs_mj_step=<y>`` for the
+demo walk. Real CMU clips join once the map stage puts them on the rig.
+
+Usage: python benchmarks/track_speed.py [--rounds N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import mujoco
+
+from mocap.converters.bvh import read_bvh
+from mocap.pipeline.conventions import SEGMENTS
+from mocap.pipeline.rig import load_rig
+from mocap.stages.track import TrackConfig
+from mocap.stages.track.body import build_character
+from mocap.stages.track.reference import build_reference
+from mocap.stages.track.simulate import Assist, simulate
+
+WALK = Path(__file__).resolve().parents[1] / "configs" / "motions" / "walk.bvh"
+
+
+def measure(path: Path, rounds: int) -> tuple[float, float, float]:
+    config = TrackConfig()
+    motion = read_bvh(path)[0]
+    nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
+    character = build_character(load_rig(config.rig), timestep_s=1.0 / (config.control_rate * nstep))
+    reference = build_reference(motion, character, config.control_rate)
+    stage_best = bare_best = float("inf")
+    for _ in range(rounds):
+        start = time.perf_counter()
+        simulate(character, reference, nstep=nstep, segments=SEGMENTS, assist=Assist(max_force_fraction=config.root_assist))
+        stage_best = min(stage_best, time.perf_counter() - start)
+        data = mujoco.MjData(character.model)
+        data.qpos[:3] = reference.root_pos[0]
+        data.qpos[3:7] = reference.root_quat[0]
+        data.qpos[character.qpos_adr] = reference.q[0]
+        data.ctrl[: len(character.kp)] = reference.q[0]
+        start = time.perf_counter()
+        for _ in range(reference.ticks):
+            mujoco.mj_step(character.model, data, nstep=nstep)
+        bare_best = min(bare_best, time.perf_counter() - start)
+    return reference.ticks * reference.dt, stage_best, bare_best
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    print(f"mujoco {mujoco.__version__}; best of {args.rounds} rounds")
+    print(f"{'clip':12s} {'sim s':>7s} {'stage s':>8s} {'mj_step s':>10s} {'realtime':>9s} {'overhead':>9s}")
+    duration, stage, bare = measure(WALK, args.rounds)
+    print(f"{'demo walk':12s} {duration:7.2f} {stage:8.3f} {bare:10.3f} {duration / stage:8.1f}x {stage / bare:8.2f}x")
+    print(f"realtime_factor={duration / stage:.1f} overhead_vs_mj_step={stage / bare:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,199 @@
+"""The ``track`` stage: physics retargeting of a rig motion in MuJoCo (three-level tracking method).
+
+Modules: :mod:`.body` (the MuJoCo character from the rig preset), :mod:`.reference` (joint targets
+at the control rate), :mod:`.simulate` (the control loop and its levels), :mod:`.output` (states
+back to a rig Motion). The stage consumes the rig motion (``rig`` from a map stage, or the imported
+``source`` when it already is on the 18-bone rig) and produces the simulated motion as ``rig`` and
+a ``tracking`` report that lands in report.json.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.artifacts import Report
+from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
+from mocap.pipeline.errors import ConfigError
+from mocap.pipeline.motion import Motion
+from mocap.pipeline.rig import load_rig
+from mocap.pipeline.stage import Stage, StageContext
+
+from .body import TO_MUJOCO, build_character
+from .output import body_positions, reference_qpos, to_motion
+from .reference import build_reference
+from .simulate import Assist, Levels, Push, simulate
+
+__all__ = ["TrackStage", "TrackConfig", "Perturbation"]
+
+_LOWER = ("hip", "left_upper_leg", "left_lower_leg", "left_foot", "right_upper_leg", "right_lower_leg", "right_foot")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Perturbation:
+    """A push or pull: ``force`` in newtons in the character's frame (+X its left, +Y up, +Z its
+    forward), on rig bone ``body``, from ``time`` seconds after the clip start for ``duration``."""
+
+    time: float = 0.0
+    body: str = "torso"
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    duration: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.body not in RIG_BONES:
+            raise ConfigError(f"stages.track.perturbations: invalid body {self.body!r}. Valid bodies: {list(RIG_BONES)}")
+        if self.time < 0 or self.duration <= 0:
+            raise ConfigError(f"stages.track.perturbations: expected time >= 0 and duration > 0, got {self.time}, {self.duration}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackConfig:
+    """``[stages.track]``.
+
+    Attributes:
+        rig: rig preset (``configs/rig/<rig>.toml``) the character is built from.
+        timestep: physics step in seconds (at most 0.005).
+        control_rate: control ticks per second; the physics runs timestep-sized steps in between.
+        kp_scale, kd_scale: multipliers of every servo's stiffness and damping.
+        root_assist: cap of the root assist's force, as a fraction of body weight (0 turns it off).
+        torso_threshold: mean joint-velocity deviation (rad/s) of a hit segment above which the torso
+            is tracked physically too (level 2).
+        settle_threshold, settle_time: a segment returns to level 1 after its deviation stayed below
+            settle_threshold (rad/s) for settle_time seconds.
+        perturbations: pushes and pulls.
+    """
+
+    rig: str = "paper18"
+    timestep: float = 0.005
+    control_rate: float = 100.0
+    kp_scale: float = 1.0
+    kd_scale: float = 1.0
+    root_assist: float = 1.0
+    torso_threshold: float = 2.0
+    settle_threshold: float = 0.4
+    settle_time: float = 0.3
+    perturbations: tuple[Perturbation, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not 0 < self.timestep <= 0.005:
+            raise ConfigError(f"stages.track.timestep: expected a step in (0, 0.005] seconds, got {self.timestep}")
+        if not 10 <= self.control_rate <= 1.0 / self.timestep:
+            raise ConfigError(f"stages.track.control_rate: expected 10 to {1.0 / self.timestep:g} Hz (1 / timestep), got {self.control_rate}")
+        for key in ("kp_scale", "kd_scale"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"stages.track.{key}: expected a positive multiplier, got {getattr(self, key)}")
+        if self.root_assist < 0:
+            raise ConfigError(f"stages.track.root_assist: expected 0 (off) or a positive fraction of body weight, got {self.root_assist}")
+
+
+def _segment_of(bone: str) -> str:
+    return next(name for name, bones in SEGMENTS.items() if bone in bones)
+
+
+def _pushes(config: TrackConfig, motion: Motion) -> list[Push]:
+    """Perturbations in MuJoCo's world frame, turned by the character's heading at their start."""
+    out = []
+    for p in config.perturbations:
+        frame = min(motion.num_frames - 1, int(round(p.time / float(motion.frame_time_s))))
+        root = motion.local_rotations_quat_wxyz[frame, 0]
+        forward = rot.rotate(root, np.array([0.0, 0.0, 1.0]))
+        yaw = math.atan2(forward[0], forward[2])  # heading about +Y in mocap's frame
+        c, s = math.cos(yaw), math.sin(yaw)
+        fx, fy, fz = p.force
+        world = np.array([c * fx + s * fz, fy, -s * fx + c * fz])  # character frame -> mocap world
+        out.append(Push(start=p.time, duration=p.duration, body=p.body, force_world=TO_MUJOCO @ world, segment=_segment_of(p.body)))
+    return out
+
+
+class TrackStage(Stage):
+    """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
+
+    name = "track"
+    version = "1"
+    consumes = ("rig", "source")
+    produces = ("rig", "tracking")
+    Config = TrackConfig
+
+    def inputs_for(self, config: TrackConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
+        return ("rig",) if "rig" in available else ("source",)
+
+    def fingerprint(self, config: TrackConfig, context: StageContext) -> Mapping[str, str]:
+        return {"mujoco": mujoco.__version__}
+
+    def run(self, inputs: Mapping[str, Any], config: TrackConfig, context: StageContext) -> Mapping[str, Any]:
+        motion: Motion = inputs["rig"] if "rig" in inputs else inputs["source"]
+        rig = load_rig(config.rig)
+        nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
+        timestep = 1.0 / (config.control_rate * nstep)  # steps that fill each control period exactly
+        character = build_character(rig, timestep_s=timestep)
+        reference = build_reference(motion, character, config.control_rate)
+        started = time.perf_counter()
+        result = simulate(
+            character,
+            reference,
+            nstep=nstep,
+            segments=SEGMENTS,
+            pushes=_pushes(config, motion),
+            assist=Assist(max_force_fraction=config.root_assist),
+            levels=Levels(torso_threshold=config.torso_threshold, settle_threshold=config.settle_threshold, settle_s=config.settle_time),
+            kp_scale=config.kp_scale,
+            kd_scale=config.kd_scale,
+            progress=context.progress,
+        )
+        wall = time.perf_counter() - started
+        simulated = to_motion(character, result.qpos, reference.dt, motion)
+        report = _tracking_report(character, reference, result, timestep, config, wall)
+        for bone, count in zip(character.bones, np.bincount(character.dof_bone, weights=reference.clamped, minlength=len(character.bones))):
+            if count:
+                context.warn(f"track: the reference of {bone} left its joint limits on {int(count)} control ticks (clamped)")
+        return {"rig": simulated, "tracking": Report(report)}
+
+
+def _tracking_report(character: Any, reference: Any, result: Any, timestep: float, config: TrackConfig, wall: float) -> dict[str, Any]:
+    sim = body_positions(character, result.qpos)
+    ref = body_positions(character, reference_qpos(character, reference))
+    level1 = result.level_per_tick == 1
+    # MPJPE on level-1 ticks, root-relative (joint positions relative to the pelvis).
+    error = np.linalg.norm((sim - sim[:, :1]) - (ref - ref[:, :1]), axis=-1)
+    lower = [character.bones.index(b) for b in _LOWER]
+    upper = [i for i in range(len(character.bones)) if i not in lower]
+
+    def mean(values: np.ndarray) -> float | None:
+        return round(float(values.mean()), 6) if values.size else None
+
+    skate = []
+    for side, bone in enumerate(("left_foot", "right_foot")):
+        j = character.bones.index(bone)
+        speed = np.linalg.norm(np.diff(sim[:, j, :2], axis=0), axis=1) / reference.dt
+        planted_ref = np.linalg.norm(np.diff(ref[:, j], axis=0), axis=1) / reference.dt < 0.02
+        contact = result.foot_contact[1:, side] & result.foot_contact[:-1, side]
+        skate.extend(speed[planted_ref & contact].tolist())
+    weight = character.total_mass_kg * 9.81
+    duration = reference.ticks * reference.dt
+    return {
+        "engine": "mujoco",
+        "mujoco_version": mujoco.__version__,
+        "rig": config.rig,
+        "timestep": timestep,
+        "control_rate": config.control_rate,
+        "realtime_factor": round(duration / wall, 3) if wall > 0 else None,
+        "levels": result.levels,
+        "fall": result.fall,
+        "first_ground_contact": dict(sorted(result.first_contact.items(), key=lambda kv: kv[1])),
+        "head_impact_speed": result.head_impact_speed,
+        "mpjpe_m": {"all": mean(error[level1]), "lower_body": mean(error[level1][:, lower]), "upper_body": mean(error[level1][:, upper])},
+        "foot_skate_cm_s": round(100.0 * float(np.mean(skate)), 3) if skate else 0.0,
+        "max_penetration_m": round(result.max_penetration_m, 6),
+        "hip_height_ratio_min": round(float(np.min(sim[:, 0, 2] / np.maximum(ref[:, 0, 2], 1e-6))), 4),
+        "root_assist": {
+            "impulse_Ns": round(result.assist_impulse_ns, 3),
+            "mean_fraction_of_weight": round(result.assist_force_mean_n / weight, 4),
+        },
+    }

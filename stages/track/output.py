@@ -1,0 +1,84 @@
+"""From the simulation back to mocap: recorded states to a rig Motion, and the tracking measures."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import mujoco
+import numpy as np
+
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.motion import Motion, SourceInfo
+
+from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
+from .reference import Reference
+
+__all__ = ["to_motion", "body_positions", "reference_qpos"]
+
+
+def reference_qpos(character: Character, reference: Reference) -> np.ndarray:
+    """``(T, nq)`` states that put the character exactly on the reference."""
+    qpos = np.zeros((reference.ticks, character.model.nq))
+    qpos[:, :3] = reference.root_pos
+    qpos[:, 3:7] = reference.root_quat
+    qpos[:, character.qpos_adr] = reference.q
+    return qpos
+
+
+def body_positions(character: Character, qpos: np.ndarray) -> np.ndarray:
+    """World positions ``(T, B, 3)`` of the bone bodies' origins (MuJoCo frame) for states ``qpos``."""
+    model = character.model
+    data = mujoco.MjData(model)
+    out = np.empty((qpos.shape[0], len(character.bones), 3))
+    for i, state in enumerate(qpos):
+        data.qpos[:] = state
+        mujoco.mj_kinematics(model, data)
+        out[i] = data.xpos[1:]
+    return out
+
+
+def _local_rotations(character: Character, qpos: np.ndarray) -> np.ndarray:
+    """Bone local rotations ``(T, B, 4)`` in MuJoCo's frame from hinge angles (root: its ball)."""
+    frames = qpos.shape[0]
+    local = np.zeros((frames, len(character.bones), 4))
+    local[..., 0] = 1.0
+    local[:, 0] = qpos[:, 3:7]
+    for d in range(len(character.dof_bone)):
+        bone = character.dof_bone[d]
+        step = rot.from_axis_angle(character.dof_axes[d], qpos[:, character.qpos_adr[d]])
+        local[:, bone] = rot.multiply(local[:, bone], step)
+    return local
+
+
+def to_motion(character: Character, qpos: np.ndarray, tick_dt: float, template: Motion) -> Motion:
+    """The recorded states, resampled to ``template``'s frame times, as a Motion on its skeleton."""
+    ticks = qpos.shape[0]
+    frame_dt = float(template.frame_time_s)
+    times = np.arange(template.num_frames) * frame_dt
+    # Each frame from the two ticks around it: linear in position, normalised lerp in rotation.
+    x = np.clip(times / tick_dt, 0, ticks - 1)
+    lo = np.floor(x).astype(int)
+    hi = np.minimum(lo + 1, ticks - 1)
+    u = (x - lo)[:, None]
+    local = _local_rotations(character, qpos)
+    a, b = local[lo], local[hi]
+    b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+    blended = rot.normalize(a * (1 - u[..., None]) + b * u[..., None])
+    inverse = rot.conjugate(TO_MUJOCO_QUAT)
+    ours = rot.multiply(rot.multiply(inverse, blended), TO_MUJOCO_QUAT)
+    root = (qpos[lo, :3] * (1 - u) + qpos[hi, :3] * u) @ TO_MUJOCO  # back to mocap's frame
+    return Motion(
+        name=template.name,
+        skeleton=template.skeleton,
+        frame_time_s=Fraction(template.frame_time_s),
+        root_translation_m=root,
+        local_rotations_quat_wxyz=ours,
+        source=SourceInfo(
+            path=template.source.path,
+            format=template.source.format,
+            units=template.source.units,
+            meters_per_unit=template.source.meters_per_unit,
+            up_axis=template.source.up_axis,
+            extras={"simulated": "mujoco"},
+        ),
+    )

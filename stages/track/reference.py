@@ -1,0 +1,119 @@
+"""Reference trajectories: a rig motion as MuJoCo joint targets at the control rate.
+
+Each bone's local rotation is expressed in MuJoCo's frame and split into the angles of its hinges:
+a ball joint by an Euler decomposition in its axes' order (signs of "-x" axes folded in), a
+universal joint the same with its missing axis dropped, a hinge by the twist about its axis.
+Angles are clamped to the joint limits. Velocities and accelerations use the paper's finite
+differences: qdot[n] = (q[n] - q[n-1]) / dt, qddot[n] = (q[n+1] - 2 q[n] + q[n-1]) / dt^2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.errors import StageError
+from mocap.pipeline.motion import Motion
+
+from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
+
+__all__ = ["Reference", "build_reference", "joint_angles"]
+
+_LETTERS = "XYZ"
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Targets at the control rate, ``T`` ticks of ``dt`` seconds.
+
+    Attributes:
+        dt: control period in seconds.
+        q: ``(T, D)`` hinge angles (radians), clamped to the limits.
+        qdot: ``(T, D)`` finite-difference velocities.
+        qddot: ``(T, D)`` finite-difference accelerations.
+        root_pos: ``(T, 3)`` root position, MuJoCo frame.
+        root_quat: ``(T, 4)`` root orientation (w, x, y, z), MuJoCo frame.
+        root_vel: ``(T, 3)`` root linear velocity.
+        clamped: ``(D,)`` number of ticks each hinge's reference was outside its limits.
+    """
+
+    dt: float
+    q: np.ndarray
+    qdot: np.ndarray
+    qddot: np.ndarray
+    root_pos: np.ndarray
+    root_quat: np.ndarray
+    root_vel: np.ndarray
+    clamped: np.ndarray
+
+    @property
+    def ticks(self) -> int:
+        return int(self.q.shape[0])
+
+
+def _axis_letter(axis: np.ndarray) -> tuple[str, float]:
+    k = int(np.argmax(np.abs(axis)))
+    return _LETTERS[k], float(np.sign(axis[k]))
+
+
+def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:
+    """Hinge angles ``(F, D)`` from MuJoCo-frame local rotations ``(F, B, 4)`` of the bones."""
+    frames = local_quat_mj.shape[0]
+    out = np.zeros((frames, len(character.dof_bone)))
+    for bone in np.unique(character.dof_bone):
+        dofs = np.flatnonzero(character.dof_bone == bone)
+        q = local_quat_mj[:, bone]
+        letters, signs = zip(*(_axis_letter(character.dof_axes[d]) for d in dofs))
+        if len(dofs) == 1:
+            axis = character.dof_axes[dofs[0]]
+            twist = 2.0 * np.arctan2(q[:, 1:] @ axis, q[:, 0])
+            out[:, dofs[0]] = np.angle(np.exp(1j * twist))
+            continue
+        order = "".join(letters) + "".join(c for c in _LETTERS if c not in letters)
+        angles = rot.to_euler(q, order)
+        for i, d in enumerate(dofs):
+            out[:, d] = signs[i] * angles[:, i]
+    return out
+
+
+def build_reference(motion: Motion, character: Character, control_rate_hz: float) -> Reference:
+    """Targets for ``motion`` (on the rig skeleton) at ``control_rate_hz``."""
+    if tuple(motion.skeleton.names) != character.bones:
+        raise StageError(
+            f"track: expected a motion on the 18-bone rig (bones {list(character.bones)[:3]}...), got joints "
+            f"{list(motion.skeleton.names)[:3]}...; put a map stage before track"
+        )
+    inverse = rot.conjugate(TO_MUJOCO_QUAT)
+    local = rot.multiply(rot.multiply(TO_MUJOCO_QUAT, motion.local_rotations_quat_wxyz), inverse)
+    angles = joint_angles(character, local)
+    root_pos = motion.root_translation_m @ TO_MUJOCO.T
+    root_quat = local[:, 0]
+    # Resample to the control rate: linear in angles and position, normalised lerp in orientation.
+    frame_dt = float(motion.frame_time_s)
+    times = np.arange(motion.num_frames) * frame_dt
+    dt = 1.0 / control_rate_hz
+    ticks = int(np.floor(times[-1] / dt + 1e-9)) + 1
+    t = np.arange(ticks) * dt
+    index = np.clip(np.searchsorted(times, t, side="right") - 1, 0, motion.num_frames - 2) if motion.num_frames > 1 else np.zeros(ticks, dtype=int)
+    if motion.num_frames > 1:
+        u = ((t - times[index]) / frame_dt)[:, None]
+        q = angles[index] * (1 - u) + angles[index + 1] * u
+        pos = root_pos[index] * (1 - u) + root_pos[index + 1] * u
+        a, b = root_quat[index], root_quat[index + 1]
+        b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+        quat = rot.normalize(a * (1 - u) + b * u)
+    else:
+        q, pos, quat = angles[index], root_pos[index], root_quat[index]
+    clamped = np.sum((q < character.lower) | (q > character.upper), axis=0)
+    q = np.clip(q, character.lower, character.upper)
+    qdot = np.zeros_like(q)
+    qdot[1:] = (q[1:] - q[:-1]) / dt
+    qddot = np.zeros_like(q)
+    qddot[1:-1] = (q[2:] - 2 * q[1:-1] + q[:-2]) / (dt * dt)
+    vel = np.zeros_like(pos)
+    vel[1:] = (pos[1:] - pos[:-1]) / dt
+    if ticks > 1:
+        qdot[0], vel[0] = qdot[1], vel[1]
+    return Reference(dt=dt, q=q, qdot=qdot, qddot=qddot, root_pos=pos, root_quat=quat, root_vel=vel, clamped=clamped)

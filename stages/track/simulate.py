@@ -1,0 +1,263 @@
+"""The simulation loop of the three-level tracking method.
+
+Per control tick (``k`` physics steps of ``mj_step(..., nstep=k)``):
+
+- targets: servo setpoints ``ctrl = q_d + (kd / kp) qdot_d`` (the velocity target folded in);
+- level 1: the upper body plays the reference (its joints are set to the reference pose and
+  velocity before the tick, and held by stiff servos within it); the lower body is PD-tracked
+  against gravity, friction and the ground, with the root assist holding the pelvis to the
+  reference root (a capped virtual force and torque, its impulse logged);
+- level 2: a perturbation hits a segment; while it or its aftermath makes the segment's joint
+  velocities deviate (v_d = |v_r - v_f| above ``settle_threshold``), that segment is PD-tracked with
+  its nominal gains, and the torso too when v_d exceeds ``torso_threshold``; after ``settle_s`` below
+  the settle threshold the segment returns to level 1;
+- level 3: balance is lost (see :mod:`.balance`); the assist lets go and the current pose is blended
+  into a falling reference (eq. 5, slerp per joint) that is PD-tracked until the body rests, or, with
+  ``fall_style = "ragdoll"``, every servo goes limp.
+
+Everything is deterministic: no wall clock, no global random state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .body import Character, set_assist, set_gains
+from .reference import Reference
+
+__all__ = ["Push", "Assist", "Levels", "Result", "simulate"]
+
+UPPER_SEGMENTS = ("head", "left_arm", "right_arm")
+
+
+@dataclass(frozen=True)
+class Push:
+    """A force on a body from ``start`` for ``duration`` seconds, in the world frame (MuJoCo)."""
+
+    start: float
+    duration: float
+    body: str
+    force_world: np.ndarray
+    segment: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class Assist:
+    """The root assist: a PD pull of the pelvis toward the reference root, capped.
+
+    ``max_force_fraction`` caps the force at that fraction of body weight (0 turns it off);
+    ``max_torque_nm`` caps the torque.
+    """
+
+    max_force_fraction: float = 1.0
+    max_torque_nm: float = 500.0
+    frequency_hz: float = 2.0
+    damping_ratio: float = 1.0
+    orientation_kp: float = 1000.0
+    orientation_kd: float = 150.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Levels:
+    torso_threshold: float = 2.0  # rad/s, mean v_d over the hit segment's joints
+    settle_threshold: float = 0.4  # rad/s
+    settle_s: float = 0.3
+    upper_stiffness: float = 4.0  # gain multiplier of the level-1 upper body
+    playback: bool = True  # set the level-1 upper body to the reference pose before each tick
+
+
+@dataclass
+class Result:
+    """What the loop recorded, at the control rate."""
+
+    qpos: np.ndarray  # (T, nq)
+    levels: list[dict] = field(default_factory=list)
+    fall: dict | None = None
+    assist_impulse_ns: float = 0.0
+    assist_force_mean_n: float = 0.0
+    first_contact: dict[str, float] = field(default_factory=dict)
+    head_impact_speed: float | None = None
+    max_penetration_m: float = 0.0
+    level_per_tick: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    foot_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=bool))
+
+
+def simulate(
+    character: Character,
+    reference: Reference,
+    *,
+    nstep: int,
+    segments: dict[str, tuple[str, ...]],
+    pushes: Sequence[Push] = (),
+    assist: Assist = Assist(),
+    levels: Levels = Levels(),
+    kp_scale: float = 1.0,
+    kd_scale: float = 1.0,
+    balance: Callable[..., str | None] | None = None,
+    falls: Callable[[str], np.ndarray] | None = None,
+    fall_style: str = "tracked",
+    fall_blend_s: float = 0.4,
+    progress: Callable[[int, int], None] = lambda done, total: None,
+) -> Result:
+    """Run the loop over the whole reference and record it."""
+    model = character.model
+    data = mujoco.MjData(model)
+    kp = character.kp * kp_scale
+    kd = character.kd * kd_scale
+    ctrl_ref = reference.q + (kd / kp) * reference.qdot  # the velocity target folded into the setpoint
+    upper_bones = ("hip_to_torso", "torso") + tuple(b for s in UPPER_SEGMENTS for b in segments[s])
+    upper = character.dofs_of(upper_bones)
+    segment_dofs = {name: character.dofs_of(bones) for name, bones in segments.items()}
+    qadr, vadr = character.qpos_adr, character.dof_adr
+    weight = character.total_mass_kg * 9.81
+    hip = character.body_id("hip")
+    neck = character.body_id("neck")
+    feet = (character.body_id("left_foot"), character.body_id("right_foot"))
+    ground = model.geom("ground").id
+    omega = 2.0 * math.pi * assist.frequency_hz
+    assist_kp = character.total_mass_kg * omega * omega
+    assist_kd = 2.0 * assist.damping_ratio * character.total_mass_kg * omega
+    max_force = assist.max_force_fraction * weight
+    set_assist(model, assist_kp, assist_kd, max_force)
+    nhinge = len(kp)
+    root_damping = model.dof_damping[3:6].copy()
+    if max_force > 0:
+        model.dof_damping[3:6] = assist.orientation_kd
+    ticks = reference.ticks
+    dt = reference.dt
+    assist_ctrl = reference.root_pos + (assist_kd / assist_kp) * reference.root_vel if assist_kp > 0 else reference.root_pos
+    push_ticks = [(int(math.floor(p.start / dt + 0.5)), int(math.floor((p.start + p.duration) / dt + 0.5)), p) for p in pushes]
+
+    # Start on the reference, at rest relative to it.
+    data.qpos[:3] = reference.root_pos[0]
+    data.qpos[3:7] = reference.root_quat[0]
+    data.qpos[qadr] = reference.q[0]
+    data.qvel[:3] = reference.root_vel[0]
+    data.qvel[vadr] = reference.qdot[0]
+    mujoco.mj_forward(model, data)
+
+    result = Result(qpos=np.zeros((ticks, model.nq)))
+    result.level_per_tick = np.ones(ticks, dtype=int)
+    result.foot_contact = np.zeros((ticks, 2), dtype=bool)
+    active: dict[str, float] = {}  # segment -> time its deviation settled (-1 while unsettled)
+    torso_on = False
+    level = 1
+    fall_start = 0.0
+    fall_pose = fall_from = None
+    impulse = 0.0
+    force_sum = 0.0
+    last_state: tuple[int, str | None, bool] | None = None
+    following = upper
+    body_names = character.bones
+    err = np.zeros(3)
+    torque = np.zeros(3)
+    xfrc = data.xfrc_applied
+    for tick in range(ticks):
+        t = tick * dt
+        xfrc[:] = 0.0
+        hit_now = set()
+        for begin, end, push in push_ticks:
+            if begin <= tick < end:
+                xfrc[character.body_id(push.body), :3] += push.force_world
+                hit_now.add(push.segment)
+        if level < 3:
+            if hit_now or active:
+                for name in hit_now:
+                    active[name] = -1.0
+                for name in list(active):
+                    dofs = segment_dofs[name]
+                    v_d = float(np.mean(np.abs(reference.qdot[tick, dofs] - data.qvel[vadr[dofs]]))) if len(dofs) else 0.0
+                    if v_d > levels.torso_threshold:
+                        torso_on = True
+                    if v_d > levels.settle_threshold or name in hit_now:
+                        active[name] = -1.0
+                    elif active[name] < 0:
+                        active[name] = t
+                    elif t - active[name] >= levels.settle_s:
+                        del active[name]
+                if not active:
+                    torso_on = False
+            level = 2 if active else 1
+            if balance is not None and falls is not None and tick % 2 == 0:
+                direction = balance(model, data, reference, tick, force_sum / max(1, tick) / weight if max_force > 0 else 0.0)
+                if direction is not None:
+                    level, fall_start = 3, t
+                    result.fall = {"t": round(t, 6), "direction": direction, "reference": f"fall_{direction}"}
+                    fall_pose = falls(direction)
+                    fall_from = data.qpos[qadr].copy()
+        state = (level, ",".join(sorted(active)) or None, torso_on)
+        if state != last_state:  # gains and kinematic playback change only with the level state
+            gain_kp, gain_kd = kp.copy(), kd.copy()
+            if level < 3:
+                compliant = set()
+                for name in active:
+                    compliant.update(segment_dofs[name].tolist())
+                if torso_on:
+                    compliant.update(segment_dofs["torso"].tolist())
+                following = np.array([d for d in upper if d not in compliant], dtype=int)
+                gain_kp[following] *= levels.upper_stiffness
+                gain_kd[following] *= levels.upper_stiffness
+            else:
+                set_assist(model, 0.0, 0.0, 0.0)  # balance is lost: the assist lets go
+                model.dof_damping[3:6] = root_damping
+            if level == 3 and fall_style == "ragdoll":
+                gain_kp[:] = 0.0
+                gain_kd[:] = 0.02 * kd
+            set_gains(model, gain_kp, gain_kd)
+            if last_state is None or state[:3] != last_state[:3]:
+                result.levels.append({"t": round(t, 6), "level": level, "segment": state[1], "torso": bool(torso_on)})
+            last_state = state
+        if level < 3:
+            if len(following) and levels.playback:
+                data.qpos[qadr[following]] = reference.q[tick, following]
+                data.qvel[vadr[following]] = reference.qdot[tick, following]
+            data.ctrl[:nhinge] = ctrl_ref[tick]
+            if max_force > 0:  # the root assist: implicit servos on the root slides, plus a torque
+                data.ctrl[nhinge:] = assist_ctrl[tick]
+                mujoco.mju_subQuat(err, reference.root_quat[tick], data.qpos[3:7])
+                local = assist.orientation_kp * err  # its damping is the root joint's, integrated implicitly
+                mujoco.mju_rotVecQuat(torque, local, data.qpos[3:7])
+                tnorm = math.sqrt(float(torque @ torque))
+                if tnorm > assist.max_torque_nm:
+                    torque *= assist.max_torque_nm / tnorm
+                xfrc[hip, 3:] += torque
+        else:
+            h = min(1.0, (t - fall_start) / max(fall_blend_s, 1e-6))
+            h = h * h * (3.0 - 2.0 * h)
+            data.ctrl[:nhinge] = fall_from * (1.0 - h) + fall_pose * h  # type: ignore[operator]
+        mujoco.mj_step(model, data, nstep=nstep)
+        if level < 3 and max_force > 0:
+            norm = math.sqrt(float(data.actuator_force[nhinge:] @ data.actuator_force[nhinge:]))
+            impulse += norm * dt
+            force_sum += norm
+        result.qpos[tick] = data.qpos
+        result.level_per_tick[tick] = level
+        if data.ncon:  # first ground touch per bone, feet on the ground, penetration
+            g1, g2 = data.contact.geom1, data.contact.geom2
+            on_ground = (g1 == ground) | (g2 == ground)
+            if on_ground.any():
+                result.max_penetration_m = max(result.max_penetration_m, float(-data.contact.dist[on_ground].min()))
+                touching = set(model.geom_bodyid[np.where(g1 == ground, g2, g1)[on_ground]].tolist())
+                result.foot_contact[tick, 0] = feet[0] in touching
+                result.foot_contact[tick, 1] = feet[1] in touching
+                for body in touching.difference(feet):
+                    name = body_names[body - 1]
+                    if name not in result.first_contact:
+                        result.first_contact[name] = round(t + dt, 6)
+                        if body == neck:
+                            velocity = np.zeros(6)
+                            mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, body, velocity, 0)
+                            result.head_impact_speed = float(np.linalg.norm(velocity[3:]))
+        if tick % 100 == 0:
+            progress(tick, ticks)
+    progress(ticks, ticks)
+    set_gains(model, kp, kd)
+    model.dof_damping[3:6] = root_damping
+    result.assist_impulse_ns = impulse
+    result.assist_force_mean_n = force_sum / max(1, ticks)
+    return result

@@ -1,0 +1,155 @@
+"""The track stage: the MuJoCo character, its reference, level-1 tracking and level-2 pulls."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from mocap.converters.bvh import read_bvh
+from mocap.pipeline import ConfigError, StageContext, world_positions
+from mocap.pipeline.kinematics import forward_kinematics
+from mocap.pipeline.rig import load_rig
+from mocap.pipeline.schema import build_config
+from mocap.stages.track import TrackConfig, TrackStage
+from mocap.stages.track.body import TO_MUJOCO, build_character
+from mocap.stages.track.output import body_positions, reference_qpos
+from mocap.stages.track.reference import build_reference
+
+from ..conftest import REPO, run_cli
+
+WALK = REPO / "configs" / "motions" / "walk.bvh"
+DOFS = {"ball": 3, "universal": 2, "hinge": 1}
+
+
+@pytest.fixture(scope="module")
+def walk():  # type: ignore[no-untyped-def]
+    return read_bvh(WALK)[0]
+
+
+def run_track(motion, **settings):  # type: ignore[no-untyped-def]
+    config = build_config(TrackConfig, settings, "stages.track")
+    warnings: list[str] = []
+    out = TrackStage().run({"source": motion}, config, StageContext(clip="walk", input_path=WALK, warn=warnings.append))
+    return out["rig"], dict(out["tracking"].data), warnings
+
+
+def test_character_is_the_rig() -> None:
+    rig = load_rig()
+    character = build_character(rig, timestep_s=0.005)
+    model = character.model
+    for bone in rig.bones:
+        body = model.body(bone.name)
+        assert model.body_mass[body.id] == pytest.approx(bone.mass_kg)
+        hinges = [j for j in range(model.njnt) if model.jnt_bodyid[j] == body.id and model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        assert len(hinges) == (0 if bone.joint == "free" else DOFS[bone.joint]), bone.name
+        for j, dof in zip(hinges, bone.dofs):
+            assert tuple(model.jnt_range[j]) == (dof.lower, dof.upper)
+            np.testing.assert_allclose(model.jnt_axis[j], TO_MUJOCO @ np.array(dof.axis))
+    assert character.total_mass_kg == pytest.approx(70.9)
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Standing in the rest pose: feet on the ground, nothing else touching anything.
+    data = mujoco.MjData(model)
+    data.qpos[:3] = TO_MUJOCO @ np.array(rig.bones[0].offset_m)
+    data.qpos[3] = 1.0
+    mujoco.mj_forward(model, data)
+    touching = {model.body(int(model.geom_bodyid[g])).name for c in range(data.ncon) for g in (data.contact.geom1[c], data.contact.geom2[c]) if g != 0}
+    assert touching <= {"left_foot", "right_foot"}
+
+
+def test_bad_rig_names_the_bone(tmp_path: Path) -> None:
+    text = (REPO / "configs" / "rig" / "paper18.toml").read_text()
+    start = text.index("[bones.left_hand]")
+    end = text.index("[bones.right_shoulder]")
+    block = "\n".join(line for line in text[start:end].splitlines() if not line.startswith("control"))
+    broken = tmp_path / "broken.toml"
+    broken.write_text(text[:start] + block + "\n\n" + text[end:])
+    with pytest.raises(ConfigError, match=r"bones.left_hand.control: every jointed bone needs servo settings"):
+        build_character(load_rig(broken), timestep_s=0.005)
+
+
+def test_reference_states_reproduce_the_motion(walk) -> None:  # type: ignore[no-untyped-def]
+    character = build_character(load_rig(), timestep_s=0.005)
+    reference = build_reference(walk, character, control_rate_hz=50.0)  # one tick per frame
+    positions = body_positions(character, reference_qpos(character, reference))
+    expected, _ = forward_kinematics(walk)
+    assert positions.shape[0] == walk.num_frames
+    np.testing.assert_allclose(positions, expected @ TO_MUJOCO.T, atol=1e-9)
+
+
+def test_walk_tracks_without_falling_and_repeats_exactly(walk) -> None:  # type: ignore[no-untyped-def]
+    simulated, report, warnings = run_track(walk)
+    assert report["fall"] is None
+    assert [level["level"] for level in report["levels"]] == [1]
+    assert report["mpjpe_m"]["lower_body"] <= 0.05
+    assert report["mpjpe_m"]["upper_body"] <= 0.02
+    assert report["max_penetration_m"] <= 0.01
+    assert report["hip_height_ratio_min"] >= 0.7
+    assert report["first_ground_contact"] == {}  # only the feet touch the ground
+    assert 0 < report["root_assist"]["mean_fraction_of_weight"] < 1
+    assert simulated.skeleton.names == walk.skeleton.names and simulated.num_frames == walk.num_frames
+    # The simulated body walks the reference's path.
+    travelled = world_positions(simulated)[-1, 0, 2] - world_positions(simulated)[0, 0, 2]
+    assert travelled == pytest.approx(walk.root_translation_m[-1, 2] - walk.root_translation_m[0, 2], abs=0.1)
+    again, second, _ = run_track(walk)
+    np.testing.assert_array_equal(again.local_rotations_quat_wxyz, simulated.local_rotations_quat_wxyz)
+    np.testing.assert_array_equal(again.root_translation_m, simulated.root_translation_m)
+    assert {k: v for k, v in second.items() if k != "realtime_factor"} == {k: v for k, v in report.items() if k != "realtime_factor"}
+
+
+def test_light_arm_pull_is_level_two_and_the_arm_returns(walk) -> None:  # type: ignore[no-untyped-def]
+    pull = {"time": 2.0, "body": "right_lower_arm", "force": [-50.0, 0.0, 0.0], "duration": 0.2}
+    simulated, report, _ = run_track(walk, perturbations=[pull])
+    assert report["fall"] is None
+    levels = report["levels"]
+    assert levels[1] == {"t": 2.0, "level": 2, "segment": "right_arm", "torso": False}
+    back = next(level["t"] for level in levels[2:] if level["level"] == 1)
+    assert back <= 2.2 + 1.0
+    # One second after the pull ends the hand is within 5 cm of where the reference has it.
+    frame = int(round(3.2 * walk.fps))
+    hand = walk.skeleton.index("right_hand")
+    ours, _ = forward_kinematics(simulated)
+    ref, _ = forward_kinematics(walk)
+    assert np.linalg.norm((ours[frame, hand] - ours[frame, 0]) - (ref[frame, hand] - ref[frame, 0])) < 0.05
+    # The pull moved the arm while it lasted: the test is not vacuous.
+    during = int(round(2.2 * walk.fps))
+    moved = np.linalg.norm((ours[during, hand] - ours[during, 0]) - (ref[during, hand] - ref[during, 0]))
+    assert moved > 0.01
+
+
+@pytest.mark.parametrize(
+    "settings,message",
+    [
+        ({"perturbations": [{"body": "tail"}]}, "invalid body 'tail'. Valid bodies: ['hip'"),
+        ({"timestep": 0.01}, "stages.track.timestep: expected a step in (0, 0.005]"),
+        ({"root_assist": -1.0}, "stages.track.root_assist"),
+        ({"gains": 2}, "stages.track: unknown key 'gains'"),
+    ],
+)
+def test_config_errors(settings: dict, message: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        build_config(TrackConfig, settings, "stages.track")
+    assert message in str(info.value)
+
+
+def test_track_refuses_a_motion_not_on_the_rig() -> None:
+    (cmu,) = read_bvh(REPO.parent / "shared" / "data" / "bvh" / "cmu_cgspeed_09_03_run.bvh")
+    with pytest.raises(Exception, match="expected a motion on the 18-bone rig"):
+        run_track(cmu)
+
+
+def test_pipeline_reports_tracking(tmp_path: Path) -> None:
+    result = run_cli("run", WALK, "-o", tmp_path / "out", "--no-cache", "--set", 'pipeline.stages=["import","track","export"]')
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "out" / "walk" / "report.json").read_text())
+    tracking = report["tracking"]
+    for key in ("engine", "mujoco_version", "timestep", "control_rate", "realtime_factor", "levels", "fall", "first_ground_contact",
+                "head_impact_speed", "mpjpe_m", "foot_skate_cm_s", "max_penetration_m", "root_assist"):
+        assert key in tracking, key
+    assert tracking["engine"] == "mujoco" and tracking["mujoco_version"] == mujoco.__version__
+    assert set(tracking["root_assist"]) == {"impulse_Ns", "mean_fraction_of_weight"}
+    (exported,) = read_bvh(tmp_path / "out" / "walk" / "walk.bvh")
+    assert exported.num_frames == 401
