@@ -13,7 +13,8 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from importlib import resources
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
@@ -28,8 +29,11 @@ from mocap.pipeline.stage import Stage, StageContext
 
 from .body import TO_MUJOCO, build_character
 from .output import body_positions, reference_qpos, to_motion
+from .balance import BalanceMonitor
 from .reference import build_reference
 from .simulate import Assist, Levels, Push, simulate
+
+FALL_DIRECTIONS = ("front", "back", "left", "right")
 
 __all__ = ["TrackStage", "TrackConfig", "Perturbation"]
 
@@ -62,11 +66,17 @@ class TrackConfig:
         timestep: physics step in seconds (at most 0.005).
         control_rate: control ticks per second; the physics runs timestep-sized steps in between.
         kp_scale, kd_scale: multipliers of every servo's stiffness and damping.
-        root_assist: cap of the root assist's force, as a fraction of body weight (0 turns it off).
+        root_assist: cap of the root assist's vertical force, as a fraction of body weight (0 turns
+            the assist off).
+        root_assist_horizontal: cap of its horizontal force, as a fraction of body weight: pushes
+            beyond it move the body, and a strong one makes it fall.
         torso_threshold: mean joint-velocity deviation (rad/s) of a hit segment above which the torso
             is tracked physically too (level 2).
         settle_threshold, settle_time: a segment returns to level 1 after its deviation stayed below
             settle_threshold (rad/s) for settle_time seconds.
+        fall_style: when balance is lost, "tracked" blends into the falling reference for the fall's
+            direction and tracks it; "ragdoll" goes limp (the paper's comparison).
+        fall_blend: seconds over which the current pose blends into the falling reference.
         perturbations: pushes and pulls.
     """
 
@@ -76,9 +86,12 @@ class TrackConfig:
     kp_scale: float = 1.0
     kd_scale: float = 1.0
     root_assist: float = 1.0
-    torso_threshold: float = 2.0
-    settle_threshold: float = 0.4
+    root_assist_horizontal: float = 0.45
+    torso_threshold: float = 1.5
+    settle_threshold: float = 0.7
     settle_time: float = 0.3
+    fall_style: Literal["tracked", "ragdoll"] = "tracked"
+    fall_blend: float = 0.3
     perturbations: tuple[Perturbation, ...] = ()
 
     def __post_init__(self) -> None:
@@ -112,6 +125,15 @@ def _pushes(config: TrackConfig, motion: Motion) -> list[Push]:
     return out
 
 
+def _fall_reference(direction: str, character: Any, control_rate: float) -> np.ndarray:
+    """Joint targets ``(T, D)`` of the authored falling reference ``configs/motions/fall_<direction>.bvh``."""
+    from mocap.converters.bvh import read_bvh
+
+    with resources.as_file(resources.files("mocap.configs").joinpath(f"motions/fall_{direction}.bvh")) as path:
+        (fall,) = read_bvh(path)
+    return build_reference(fall, character, control_rate).q
+
+
 class TrackStage(Stage):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
@@ -134,6 +156,8 @@ class TrackStage(Stage):
         timestep = 1.0 / (config.control_rate * nstep)  # steps that fill each control period exactly
         character = build_character(rig, timestep_s=timestep)
         reference = build_reference(motion, character, config.control_rate)
+        falls = {d: _fall_reference(d, character, config.control_rate) for d in FALL_DIRECTIONS}
+        monitor = BalanceMonitor(character, reference, max_force_n=config.root_assist * character.total_mass_kg * 9.81)
         started = time.perf_counter()
         result = simulate(
             character,
@@ -141,10 +165,14 @@ class TrackStage(Stage):
             nstep=nstep,
             segments=SEGMENTS,
             pushes=_pushes(config, motion),
-            assist=Assist(max_force_fraction=config.root_assist),
+            assist=Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal),
             levels=Levels(torso_threshold=config.torso_threshold, settle_threshold=config.settle_threshold, settle_s=config.settle_time),
             kp_scale=config.kp_scale,
             kd_scale=config.kd_scale,
+            balance=monitor,
+            falls=falls,
+            fall_style=config.fall_style,
+            fall_blend_s=config.fall_blend,
             progress=context.progress,
         )
         wall = time.perf_counter() - started
@@ -185,6 +213,7 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
         "control_rate": config.control_rate,
         "realtime_factor": round(duration / wall, 3) if wall > 0 else None,
         "levels": result.levels,
+        "peak_velocity_deviation": {k: round(v, 4) for k, v in sorted(result.peak_deviation.items())},
         "fall": result.fall,
         "first_ground_contact": dict(sorted(result.first_contact.items(), key=lambda kv: kv[1])),
         "head_impact_speed": result.head_impact_speed,

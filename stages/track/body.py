@@ -261,9 +261,10 @@ def set_gains(model: mujoco.MjModel, kp: np.ndarray, kd: np.ndarray) -> None:
     model.actuator_biasprm[:n, 2] = -kd
 
 
-def set_assist(model: mujoco.MjModel, kp: float, kd: float, max_force_n: float) -> None:
-    """Set the root assist's servos (the last three actuators), force capped per axis."""
+def set_assist(model: mujoco.MjModel, kp: float, kd: float, max_horizontal_n: float, max_vertical_n: float) -> None:
+    """Set the root assist's servos (the last three actuators: x, y, z), force capped per axis."""
     model.actuator_gainprm[-3:, 0] = kp
     model.actuator_biasprm[-3:, 1] = -kp
     model.actuator_biasprm[-3:, 2] = -kd
-    model.actuator_forcerange[-3:] = (-max_force_n, max_force_n)
+    model.actuator_forcerange[-3:-1] = (-max_horizontal_n, max_horizontal_n)
+    model.actuator_forcerange[-1] = (-max_vertical_n, max_vertical_n)

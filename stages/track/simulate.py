@@ -50,11 +50,13 @@ class Push:
 class Assist:
     """The root assist: a PD pull of the pelvis toward the reference root, capped.
 
-    ``max_force_fraction`` caps the force at that fraction of body weight (0 turns it off);
+    ``max_force_fraction`` caps the vertical force at that fraction of body weight (0 turns the
+    assist off) and ``horizontal_fraction`` the horizontal force (a strong push overcomes it);
     ``max_torque_nm`` caps the torque.
     """
 
     max_force_fraction: float = 1.0
+    horizontal_fraction: float = 0.25
     max_torque_nm: float = 500.0
     frequency_hz: float = 2.0
     damping_ratio: float = 1.0
@@ -64,11 +66,12 @@ class Assist:
 
 @dataclass(frozen=True, kw_only=True)
 class Levels:
-    torso_threshold: float = 2.0  # rad/s, mean v_d over the hit segment's joints
+    torso_threshold: float = 2.0  # rad/s, v_d = |v_r - v_f| over the hit segment's joints
     settle_threshold: float = 0.4  # rad/s
     settle_s: float = 0.3
     upper_stiffness: float = 4.0  # gain multiplier of the level-1 upper body
     playback: bool = True  # set the level-1 upper body to the reference pose before each tick
+    fall_stiffness: float = 0.5  # gain multiplier while tracking a falling reference
 
 
 @dataclass
@@ -84,6 +87,7 @@ class Result:
     head_impact_speed: float | None = None
     max_penetration_m: float = 0.0
     level_per_tick: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    peak_deviation: dict[str, float] = field(default_factory=dict)  # segment -> largest v_d (rad/s)
     foot_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=bool))
 
 
@@ -99,9 +103,9 @@ def simulate(
     kp_scale: float = 1.0,
     kd_scale: float = 1.0,
     balance: Callable[..., str | None] | None = None,
-    falls: Callable[[str], np.ndarray] | None = None,
+    falls: dict[str, np.ndarray] | None = None,
     fall_style: str = "tracked",
-    fall_blend_s: float = 0.4,
+    fall_blend_s: float = 0.3,
     progress: Callable[[int, int], None] = lambda done, total: None,
 ) -> Result:
     """Run the loop over the whole reference and record it."""
@@ -123,7 +127,7 @@ def simulate(
     assist_kp = character.total_mass_kg * omega * omega
     assist_kd = 2.0 * assist.damping_ratio * character.total_mass_kg * omega
     max_force = assist.max_force_fraction * weight
-    set_assist(model, assist_kp, assist_kd, max_force)
+    set_assist(model, assist_kp, assist_kd, assist.horizontal_fraction * weight if max_force > 0 else 0.0, max_force)
     nhinge = len(kp)
     root_damping = model.dof_damping[3:6].copy()
     if max_force > 0:
@@ -147,8 +151,9 @@ def simulate(
     active: dict[str, float] = {}  # segment -> time its deviation settled (-1 while unsettled)
     torso_on = False
     level = 1
-    fall_start = 0.0
-    fall_pose = fall_from = None
+    fall_tick = 0
+    fall_pose: np.ndarray | None = None
+    fall_from: np.ndarray | None = None
     impulse = 0.0
     force_sum = 0.0
     last_state: tuple[int, str | None, bool] | None = None
@@ -171,7 +176,8 @@ def simulate(
                     active[name] = -1.0
                 for name in list(active):
                     dofs = segment_dofs[name]
-                    v_d = float(np.mean(np.abs(reference.qdot[tick, dofs] - data.qvel[vadr[dofs]]))) if len(dofs) else 0.0
+                    v_d = float(np.linalg.norm(reference.qdot[tick, dofs] - data.qvel[vadr[dofs]]))
+                    result.peak_deviation[name] = max(result.peak_deviation.get(name, 0.0), v_d)
                     if v_d > levels.torso_threshold:
                         torso_on = True
                     if v_d > levels.settle_threshold or name in hit_now:
@@ -183,12 +189,12 @@ def simulate(
                 if not active:
                     torso_on = False
             level = 2 if active else 1
-            if balance is not None and falls is not None and tick % 2 == 0:
-                direction = balance(model, data, reference, tick, force_sum / max(1, tick) / weight if max_force > 0 else 0.0)
+            if balance is not None and falls is not None:
+                direction = balance(model, data, reference, tick, dt)
                 if direction is not None:
-                    level, fall_start = 3, t
+                    level, fall_tick = 3, tick
                     result.fall = {"t": round(t, 6), "direction": direction, "reference": f"fall_{direction}"}
-                    fall_pose = falls(direction)
+                    fall_pose = falls[direction]
                     fall_from = data.qpos[qadr].copy()
         state = (level, ",".join(sorted(active)) or None, torso_on)
         if state != last_state:  # gains and kinematic playback change only with the level state
@@ -203,11 +209,14 @@ def simulate(
                 gain_kp[following] *= levels.upper_stiffness
                 gain_kd[following] *= levels.upper_stiffness
             else:
-                set_assist(model, 0.0, 0.0, 0.0)  # balance is lost: the assist lets go
+                set_assist(model, 0.0, 0.0, 0.0, 0.0)  # balance is lost: the assist lets go
                 model.dof_damping[3:6] = root_damping
             if level == 3 and fall_style == "ragdoll":
                 gain_kp[:] = 0.0
                 gain_kd[:] = 0.02 * kd
+            elif level == 3:  # a braced fall holds its protective pose firmly
+                gain_kp *= levels.fall_stiffness
+                gain_kd *= math.sqrt(levels.fall_stiffness)
             set_gains(model, gain_kp, gain_kd)
             if last_state is None or state[:3] != last_state[:3]:
                 result.levels.append({"t": round(t, 6), "level": level, "segment": state[1], "torso": bool(torso_on)})
@@ -226,10 +235,13 @@ def simulate(
                 if tnorm > assist.max_torque_nm:
                     torque *= assist.max_torque_nm / tnorm
                 xfrc[hip, 3:] += torque
-        else:
-            h = min(1.0, (t - fall_start) / max(fall_blend_s, 1e-6))
+        elif fall_pose is not None and fall_from is not None:
+            # Eq. 5, M = M_s (1 - h) + M_r h, per hinge angle (the slerp of each one-axis rotation).
+            since = tick - fall_tick
+            h = min(1.0, since * dt / max(fall_blend_s, 1e-6))
             h = h * h * (3.0 - 2.0 * h)
-            data.ctrl[:nhinge] = fall_from * (1.0 - h) + fall_pose * h  # type: ignore[operator]
+            target = fall_pose[min(since, fall_pose.shape[0] - 1)]
+            data.ctrl[:nhinge] = fall_from * (1.0 - h) + target * h
         mujoco.mj_step(model, data, nstep=nstep)
         if level < 3 and max_force > 0:
             norm = math.sqrt(float(data.actuator_force[nhinge:] @ data.actuator_force[nhinge:]))

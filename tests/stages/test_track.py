@@ -153,3 +153,57 @@ def test_pipeline_reports_tracking(tmp_path: Path) -> None:
     assert set(tracking["root_assist"]) == {"impulse_Ns", "mean_fraction_of_weight"}
     (exported,) = read_bvh(tmp_path / "out" / "walk" / "walk.bvh")
     assert exported.num_frames == 401
+
+
+def test_moderate_pull_brings_in_the_torso(walk) -> None:  # type: ignore[no-untyped-def]
+    pull = {"time": 2.0, "body": "right_lower_arm", "force": [-200.0, 0.0, 0.0], "duration": 0.2}
+    _, report, _ = run_track(walk, perturbations=[pull])
+    assert report["fall"] is None
+    assert any(level["segment"] == "right_arm" and level["torso"] for level in report["levels"])
+    assert report["levels"][-1]["level"] == 1
+
+
+PUSHES = {"front": [0.0, 0.0, 600.0], "back": [0.0, 0.0, -600.0], "left": [600.0, 0.0, 0.0], "right": [-600.0, 0.0, 0.0]}
+
+
+@pytest.mark.parametrize("direction", list(PUSHES))
+def test_strong_push_falls_the_way_it_was_pushed(walk, direction: str) -> None:  # type: ignore[no-untyped-def]
+    push = {"time": 2.0, "body": "torso", "force": PUSHES[direction], "duration": 0.2}
+    simulated, report, _ = run_track(walk, perturbations=[push])
+    assert report["fall"]["direction"] == direction and report["fall"]["reference"] == f"fall_{direction}"
+    assert report["levels"][-1]["level"] == 3 and 2.0 <= report["fall"]["t"] <= 2.6
+    pos, _ = forward_kinematics(simulated)
+    assert pos[-1, 0, 1] < 0.4  # the motion ends on the ground
+    push_frame = int(round(2.0 * walk.fps))
+    sideways = pos[-1, 0, 0] - pos[push_frame, 0, 0]
+    if direction == "left":
+        assert sideways > 0.3
+    elif direction == "right":
+        assert sideways < -0.3
+    contacts = report["first_ground_contact"]
+    if direction != "back":  # bracing: a hand or lower arm reaches the ground before the head
+        arms = [t for bone, t in contacts.items() if bone.endswith(("hand", "lower_arm"))]
+        assert arms and min(arms) < contacts.get("neck", float("inf"))
+
+
+@pytest.mark.parametrize("direction", ["front", "left"])
+def test_tracked_fall_protects_the_head_better_than_a_ragdoll(walk, direction: str) -> None:  # type: ignore[no-untyped-def]
+    push = {"time": 2.0, "body": "torso", "force": PUSHES[direction], "duration": 0.2}
+    _, tracked, _ = run_track(walk, perturbations=[push])
+    _, ragdoll, _ = run_track(walk, perturbations=[push], fall_style="ragdoll")
+    assert ragdoll["head_impact_speed"] is not None and ragdoll["head_impact_speed"] > 0.5  # the ragdoll hits its head
+    assert (tracked["head_impact_speed"] or 0.0) <= 0.7 * ragdoll["head_impact_speed"]
+
+
+def test_falling_references_brace_toward_the_fall() -> None:
+    rest = load_rig().skeleton()
+    for direction, (axis, sign) in {"front": (2, 1), "back": (2, 1), "left": (0, 1), "right": (0, -1)}.items():
+        (fall,) = read_bvh(REPO / "configs" / "motions" / f"fall_{direction}.bvh")
+        assert fall.skeleton.names == rest.names and fall.duration_s >= 1.0
+        pos, _ = forward_kinematics(fall)
+        hands = [fall.skeleton.index(h) for h in ("left_hand", "right_hand")]
+        reach = pos[-1, hands, axis] - pos[-1, 0, axis]
+        if direction == "back":  # tucked: hands forward by the knees, hips folded
+            assert np.all(reach > 0.1)
+        else:
+            assert (sign * reach).max() > 0.3, direction

@@ -1,0 +1,97 @@
+"""Balance-loss detection for level 3, from more than one signal.
+
+Signals, checked every control tick:
+
+- the root assist saturated (its force at the cap) for ``saturation_s``, and either the centre of
+  mass left the support polygon (the feet's ground contacts, grown by ``support_margin_m``) or the
+  pelvis is already ``assist_drift_m`` away from the reference root;
+- the pelvis is ``root_error_m`` away from the reference root (position deviation);
+- the trunk tilts ``tilt_deg`` more than the reference's (pose deviation).
+
+The fall direction is the way the body is going, relative to the character's heading: the
+horizontal displacement of the pelvis from the reference plus its velocity over 0.2 s, split into
+forward/back/left/right by the larger component.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .body import Character
+from .reference import Reference
+
+__all__ = ["BalanceMonitor"]
+
+
+def _tilt(quat: np.ndarray) -> float:
+    """Angle in degrees between a body's up axis (+Z) and the world's."""
+    up = np.zeros(3)
+    mujoco.mju_rotVecQuat(up, np.array([0.0, 0.0, 1.0]), quat)
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(up[2])))))
+
+
+@dataclass
+class BalanceMonitor:
+    """Callable once per control tick; returns the fall direction when balance is lost."""
+
+    character: Character
+    reference: Reference
+    max_force_n: float
+    saturation_s: float = 0.15
+    support_margin_m: float = 0.05
+    assist_drift_m: float = 0.12
+    root_error_m: float = 0.3
+    tilt_deg: float = 40.0
+    _saturated_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        model = self.character.model
+        self._feet = {self.character.body_id("left_foot"), self.character.body_id("right_foot")}
+        self._ground = model.geom("ground").id
+        self._nhinge = len(self.character.kp)
+
+    def direction(self, data: mujoco.MjData, tick: int) -> str:
+        ref_quat = self.reference.root_quat[tick]
+        forward = np.zeros(3)
+        mujoco.mju_rotVecQuat(forward, np.array([1.0, 0.0, 0.0]), ref_quat)
+        forward[2] = 0.0
+        forward /= max(1e-9, float(np.linalg.norm(forward)))
+        left = np.array([-forward[1], forward[0], 0.0])
+        going = (data.qpos[:3] - self.reference.root_pos[tick]) + 0.2 * (data.qvel[:3] - self.reference.root_vel[tick])
+        along, side = float(going @ forward), float(going @ left)
+        if abs(along) >= abs(side):
+            return "front" if along > 0 else "back"
+        return "left" if side > 0 else "right"
+
+    def _com_outside_support(self, data: mujoco.MjData) -> bool:
+        model = self.character.model
+        points = []
+        for i in range(data.ncon):
+            g1, g2 = data.contact.geom1[i], data.contact.geom2[i]
+            other = g2 if g1 == self._ground else (g1 if g2 == self._ground else -1)
+            if other >= 0 and int(model.geom_bodyid[other]) in self._feet:
+                points.append(data.contact.pos[i][:2])
+        if not points:
+            return True
+        com = data.subtree_com[1][:2]
+        pts = np.array(points)
+        lo, hi = pts.min(axis=0) - self.support_margin_m, pts.max(axis=0) + self.support_margin_m
+        return bool(np.any(com < lo) or np.any(com > hi))
+
+    def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, reference: Reference, tick: int, dt: float) -> str | None:
+        root_error = float(np.linalg.norm(data.qpos[:3] - reference.root_pos[tick]))
+        force = data.actuator_force[self._nhinge :]
+        limits = self.character.model.actuator_forcerange[self._nhinge :, 1]
+        saturated = bool(np.any((limits > 0) & (np.abs(force) >= 0.98 * limits)))
+        self._saturated_s = self._saturated_s + dt if saturated else 0.0
+        tilt_excess = _tilt(data.qpos[3:7]) - _tilt(reference.root_quat[tick])
+        lost = (
+            root_error > self.root_error_m
+            or tilt_excess > self.tilt_deg
+            or (self._saturated_s >= self.saturation_s and (root_error > self.assist_drift_m or self._com_outside_support(data)))
+        )
+        return self.direction(data, tick) if lost else None
