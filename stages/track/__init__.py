@@ -58,6 +58,21 @@ class Perturbation:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RandomPushes:
+    """``count`` pushes with impulses drawn from ``impulse_range`` (N s, over 0.2 s each), at random
+    times, on random upper-body bones, in random horizontal directions; ``seed`` makes them repeat."""
+
+    count: int = 0
+    impulse_range: tuple[float, float] = (20.0, 60.0)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        low, high = self.impulse_range
+        if self.count < 0 or not 0 <= low <= high:
+            raise ConfigError(f"stages.track.random_pushes: expected count >= 0 and 0 <= low <= high, got {self.count}, {list(self.impulse_range)}")
+
+
+@dataclass(frozen=True, kw_only=True)
 class TrackConfig:
     """``[stages.track]``.
 
@@ -78,6 +93,7 @@ class TrackConfig:
             direction and tracks it; "ragdoll" goes limp (the paper's comparison).
         fall_blend: seconds over which the current pose blends into the falling reference.
         perturbations: pushes and pulls.
+        random_pushes: extra pushes for robustness sweeps, ``{count, impulse_range, seed}``.
     """
 
     rig: str = "paper18"
@@ -93,6 +109,7 @@ class TrackConfig:
     fall_style: Literal["tracked", "ragdoll"] = "tracked"
     fall_blend: float = 0.3
     perturbations: tuple[Perturbation, ...] = ()
+    random_pushes: RandomPushes = RandomPushes()
 
     def __post_init__(self) -> None:
         if not 0 < self.timestep <= 0.005:
@@ -110,10 +127,27 @@ def _segment_of(bone: str) -> str:
     return next(name for name, bones in SEGMENTS.items() if bone in bones)
 
 
-def _pushes(config: TrackConfig, motion: Motion) -> list[Push]:
+def _random_perturbations(config: TrackConfig, motion: Motion) -> list[Perturbation]:
+    """The random pushes of ``config.random_pushes``, drawn from their own seeded generator."""
+    spec = config.random_pushes
+    rng = np.random.default_rng(spec.seed)
+    bodies = ("torso", "hip_to_torso", "neck", "left_upper_arm", "right_upper_arm", "left_lower_arm", "right_lower_arm")
+    out = []
+    for _ in range(spec.count):
+        impulse = float(rng.uniform(*spec.impulse_range))
+        angle = float(rng.uniform(0.0, 2.0 * math.pi))
+        duration = 0.2
+        magnitude = impulse / duration
+        start = float(rng.uniform(0.5, max(0.6, motion.duration_s - 1.0)))
+        out.append(Perturbation(time=round(start, 3), body=str(rng.choice(bodies)), duration=duration,
+                                force=(magnitude * math.sin(angle), 0.0, magnitude * math.cos(angle))))
+    return out
+
+
+def _pushes(perturbations: list[Perturbation], motion: Motion) -> list[Push]:
     """Perturbations in MuJoCo's world frame, turned by the character's heading at their start."""
     out = []
-    for p in config.perturbations:
+    for p in perturbations:
         frame = min(motion.num_frames - 1, int(round(p.time / float(motion.frame_time_s))))
         root = motion.local_rotations_quat_wxyz[frame, 0]
         forward = rot.rotate(root, np.array([0.0, 0.0, 1.0]))
@@ -158,13 +192,14 @@ class TrackStage(Stage):
         reference = build_reference(motion, character, config.control_rate)
         falls = {d: _fall_reference(d, character, config.control_rate) for d in FALL_DIRECTIONS}
         monitor = BalanceMonitor(character, reference, max_force_n=config.root_assist * character.total_mass_kg * 9.81)
+        perturbations = [*config.perturbations, *_random_perturbations(config, motion)]
         started = time.perf_counter()
         result = simulate(
             character,
             reference,
             nstep=nstep,
             segments=SEGMENTS,
-            pushes=_pushes(config, motion),
+            pushes=_pushes(perturbations, motion),
             assist=Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal),
             levels=Levels(torso_threshold=config.torso_threshold, settle_threshold=config.settle_threshold, settle_s=config.settle_time),
             kp_scale=config.kp_scale,
@@ -178,6 +213,9 @@ class TrackStage(Stage):
         wall = time.perf_counter() - started
         simulated = to_motion(character, result.qpos, reference.dt, motion)
         report = _tracking_report(character, reference, result, timestep, config, wall)
+        report["perturbations"] = [
+            {"time": p.time, "body": p.body, "force": list(p.force), "duration": p.duration} for p in perturbations
+        ]
         for bone, count in zip(character.bones, np.bincount(character.dof_bone, weights=reference.clamped, minlength=len(character.bones))):
             if count:
                 context.warn(f"track: the reference of {bone} left its joint limits on {int(count)} control ticks (clamped)")

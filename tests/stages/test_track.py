@@ -207,3 +207,16 @@ def test_falling_references_brace_toward_the_fall() -> None:
             assert np.all(reach > 0.1)
         else:
             assert (sign * reach).max() > 0.3, direction
+
+
+def test_random_pushes_repeat_with_their_seed(walk) -> None:  # type: ignore[no-untyped-def]
+    spec = {"count": 3, "impulse_range": [10.0, 30.0], "seed": 4}
+    _, first, _ = run_track(walk, random_pushes=spec)
+    _, again, _ = run_track(walk, random_pushes=spec)
+    _, other, _ = run_track(walk, random_pushes={**spec, "seed": 5})
+    assert len(first["perturbations"]) == 3 and first["perturbations"] == again["perturbations"]
+    assert first["perturbations"] != other["perturbations"]
+    for push in first["perturbations"]:
+        impulse = np.linalg.norm(push["force"]) * push["duration"]
+        assert 10.0 <= impulse <= 30.0 and push["force"][1] == 0.0
+    assert sum(level["level"] == 2 for level in first["levels"]) >= 3  # each push is felt
