@@ -28,10 +28,9 @@ __all__ = ["BalanceMonitor"]
 
 
 def _tilt(quat: np.ndarray) -> float:
-    """Angle in degrees between a body's up axis (+Z) and the world's."""
-    up = np.zeros(3)
-    mujoco.mju_rotVecQuat(up, np.array([0.0, 0.0, 1.0]), quat)
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(up[2])))))
+    """Angle in degrees between a body's up axis (+Z) and the world's: the zz entry of its matrix."""
+    w, x, y, z = (float(v) for v in quat)
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
 
 
 @dataclass
@@ -53,6 +52,7 @@ class BalanceMonitor:
         self._feet = {self.character.body_id("left_foot"), self.character.body_id("right_foot")}
         self._ground = model.geom("ground").id
         self._nhinge = len(self.character.kp)
+        self._reference_tilt = [_tilt(q) for q in self.reference.root_quat]
 
     def direction(self, data: mujoco.MjData, tick: int) -> str:
         ref_quat = self.reference.root_quat[tick]
@@ -83,12 +83,13 @@ class BalanceMonitor:
         return bool(np.any(com < lo) or np.any(com > hi))
 
     def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, reference: Reference, tick: int, dt: float) -> str | None:
-        root_error = float(np.linalg.norm(data.qpos[:3] - reference.root_pos[tick]))
+        d = data.qpos[:3] - reference.root_pos[tick]
+        root_error = math.sqrt(float(d @ d))
         force = data.actuator_force[self._nhinge :]
         limits = self.character.model.actuator_forcerange[self._nhinge :, 1]
-        saturated = bool(np.any((limits > 0) & (np.abs(force) >= 0.98 * limits)))
+        saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(force.tolist(), limits.tolist()))
         self._saturated_s = self._saturated_s + dt if saturated else 0.0
-        tilt_excess = _tilt(data.qpos[3:7]) - _tilt(reference.root_quat[tick])
+        tilt_excess = _tilt(data.qpos[3:7]) - self._reference_tilt[tick]
         lost = (
             root_error > self.root_error_m
             or tilt_excess > self.tilt_deg

@@ -158,6 +158,8 @@ def simulate(
     force_sum = 0.0
     last_state: tuple[int, str | None, bool] | None = None
     following = upper
+    play_q = play_v = np.zeros(0, dtype=int)
+    play_ref_q = play_ref_v = np.zeros((ticks, 0))
     body_names = character.bones
     err = np.zeros(3)
     torque = np.zeros(3)
@@ -208,6 +210,8 @@ def simulate(
                 following = np.array([d for d in upper if d not in compliant], dtype=int)
                 gain_kp[following] *= levels.upper_stiffness
                 gain_kd[following] *= levels.upper_stiffness
+                play_q, play_v = qadr[following], vadr[following]
+                play_ref_q, play_ref_v = reference.q[:, following], reference.qdot[:, following]
             else:
                 set_assist(model, 0.0, 0.0, 0.0, 0.0)  # balance is lost: the assist lets go
                 model.dof_damping[3:6] = root_damping
@@ -223,18 +227,20 @@ def simulate(
             last_state = state
         if level < 3:
             if len(following) and levels.playback:
-                data.qpos[qadr[following]] = reference.q[tick, following]
-                data.qvel[vadr[following]] = reference.qdot[tick, following]
+                data.qpos[play_q] = play_ref_q[tick]
+                data.qvel[play_v] = play_ref_v[tick]
             data.ctrl[:nhinge] = ctrl_ref[tick]
             if max_force > 0:  # the root assist: implicit servos on the root slides, plus a torque
                 data.ctrl[nhinge:] = assist_ctrl[tick]
-                mujoco.mju_subQuat(err, reference.root_quat[tick], data.qpos[3:7])
-                local = assist.orientation_kp * err  # its damping is the root joint's, integrated implicitly
-                mujoco.mju_rotVecQuat(torque, local, data.qpos[3:7])
-                tnorm = math.sqrt(float(torque @ torque))
+                root_quat = data.qpos[3:7]
+                mujoco.mju_subQuat(err, reference.root_quat[tick], root_quat)
+                err *= assist.orientation_kp  # its damping is the root joint's, integrated implicitly
+                mujoco.mju_rotVecQuat(torque, err, root_quat)
+                tx, ty, tz = torque.tolist()
+                tnorm = math.sqrt(tx * tx + ty * ty + tz * tz)
                 if tnorm > assist.max_torque_nm:
                     torque *= assist.max_torque_nm / tnorm
-                xfrc[hip, 3:] += torque
+                xfrc[hip, 3:] = torque
         elif fall_pose is not None and fall_from is not None:
             # Eq. 5, M = M_s (1 - h) + M_r h, per hinge angle (the slerp of each one-axis rotation).
             since = tick - fall_tick
@@ -244,13 +250,15 @@ def simulate(
             data.ctrl[:nhinge] = fall_from * (1.0 - h) + target * h
         mujoco.mj_step(model, data, nstep=nstep)
         if level < 3 and max_force > 0:
-            norm = math.sqrt(float(data.actuator_force[nhinge:] @ data.actuator_force[nhinge:]))
+            fx, fy, fz = data.actuator_force[nhinge:].tolist()
+            norm = math.sqrt(fx * fx + fy * fy + fz * fz)
             impulse += norm * dt
             force_sum += norm
         result.qpos[tick] = data.qpos
         result.level_per_tick[tick] = level
         if data.ncon:  # first ground touch per bone, feet on the ground, penetration
-            g1, g2 = data.contact.geom1, data.contact.geom2
+            geoms = data.contact.geom
+            g1, g2 = geoms[:, 0], geoms[:, 1]
             on_ground = (g1 == ground) | (g2 == ground)
             if on_ground.any():
                 result.max_penetration_m = max(result.max_penetration_m, float(-data.contact.dist[on_ground].min()))
