@@ -31,6 +31,7 @@ test: $(VENV)/.test
 bench: $(VENV)/.bench
 	$(PY) benchmarks/bvh_read.py
 	$(PY) benchmarks/cache_rerun.py
+	$(PY) benchmarks/track_speed.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo-out converters/*.so

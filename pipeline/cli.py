@@ -27,6 +27,7 @@ examples:
   mocap stage import walk.bvh -o walk.mcb     one stage; its output is an intermediate file
   mocap stage export walk.mcb -o exported/
   mocap inspect walk.bvh --json
+  mocap run walk.bvh -o out/ --set 'pipeline.stages=["import","track","export"]'   physics tracking
   mocap cache info
 """
 
@@ -48,7 +49,8 @@ def _cache_options(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mocap",
-        description="Motion-capture pipeline: read BVH, map onto an 18-bone physical character, simulate, export.",
+        description="Motion-capture pipeline: read and write BVH, re-simulate rig motions in MuJoCo (track), "
+                    "with plug-in stages and a content-addressed cache.",
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
