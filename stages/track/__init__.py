@@ -13,10 +13,9 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
+from importlib import metadata, resources
 from typing import Any, Literal
 
-import mujoco
 import numpy as np
 
 from mocap.pipeline import rotations as rot
@@ -27,11 +26,8 @@ from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import load_rig
 from mocap.pipeline.stage import Stage, StageContext
 
-from .body import TO_MUJOCO, build_character
-from .output import body_positions, reference_qpos, to_motion
-from .balance import BalanceMonitor
-from .reference import build_reference
-from .simulate import Assist, Levels, Push, simulate
+# The MuJoCo modules (.body, .reference, .simulate, .balance, .output) are imported when the stage
+# runs, so that listing plug-ins or running pipelines without track does not load MuJoCo.
 
 FALL_DIRECTIONS = ("front", "back", "left", "right")
 
@@ -144,8 +140,11 @@ def _random_perturbations(config: TrackConfig, motion: Motion) -> list[Perturbat
     return out
 
 
-def _pushes(perturbations: list[Perturbation], motion: Motion) -> list[Push]:
+def _pushes(perturbations: list[Perturbation], motion: Motion) -> list[Any]:
     """Perturbations in MuJoCo's world frame, turned by the character's heading at their start."""
+    from .body import TO_MUJOCO
+    from .simulate import Push
+
     out = []
     for p in perturbations:
         frame = min(motion.num_frames - 1, int(round(p.time / float(motion.frame_time_s))))
@@ -162,6 +161,8 @@ def _pushes(perturbations: list[Perturbation], motion: Motion) -> list[Push]:
 def _fall_reference(direction: str, character: Any, control_rate: float) -> np.ndarray:
     """Joint targets ``(T, D)`` of the authored falling reference ``configs/motions/fall_<direction>.bvh``."""
     from mocap.converters.bvh import read_bvh
+
+    from .reference import build_reference
 
     with resources.as_file(resources.files("mocap.configs").joinpath(f"motions/fall_{direction}.bvh")) as path:
         (fall,) = read_bvh(path)
@@ -181,9 +182,15 @@ class TrackStage(Stage):
         return ("rig",) if "rig" in available else ("source",)
 
     def fingerprint(self, config: TrackConfig, context: StageContext) -> Mapping[str, str]:
-        return {"mujoco": mujoco.__version__}
+        return {"mujoco": metadata.version("mujoco")}
 
     def run(self, inputs: Mapping[str, Any], config: TrackConfig, context: StageContext) -> Mapping[str, Any]:
+        from .balance import BalanceMonitor
+        from .body import build_character
+        from .output import to_motion
+        from .reference import build_reference
+        from .simulate import Assist, Levels, simulate
+
         motion: Motion = inputs["rig"] if "rig" in inputs else inputs["source"]
         rig = load_rig(config.rig)
         nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
@@ -223,6 +230,8 @@ class TrackStage(Stage):
 
 
 def _tracking_report(character: Any, reference: Any, result: Any, timestep: float, config: TrackConfig, wall: float) -> dict[str, Any]:
+    from .output import body_positions, reference_qpos
+
     sim = body_positions(character, result.qpos)
     ref = body_positions(character, reference_qpos(character, reference))
     level1 = result.level_per_tick == 1
@@ -245,7 +254,7 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
     duration = reference.ticks * reference.dt
     return {
         "engine": "mujoco",
-        "mujoco_version": mujoco.__version__,
+        "mujoco_version": metadata.version("mujoco"),
         "rig": config.rig,
         "timestep": timestep,
         "control_rate": config.control_rate,

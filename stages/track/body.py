@@ -28,7 +28,7 @@ __all__ = ["TO_MUJOCO", "TO_MUJOCO_QUAT", "Character", "build_character", "set_g
 
 #: Rotation from mocap's frame (+Y up, facing +Z) to MuJoCo's (+Z up, facing +X).
 TO_MUJOCO = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-TO_MUJOCO_QUAT = rot.from_matrix(TO_MUJOCO)
+TO_MUJOCO_QUAT = np.array([0.5, 0.5, 0.5, 0.5])  # 120 degrees about (1, 1, 1): x -> y, y -> z, z -> x
 
 _ARMATURE_MIN = 0.002  # kg m^2
 _MAX_TIMESTEP = 0.005  # s: the largest physics step the servos are sized for
