@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mocap.pipeline import rotations as rot
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.rig import Bone, Rig
 
