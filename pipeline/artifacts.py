@@ -13,6 +13,7 @@ A plug-in package adds a kind with :func:`register_artifact`.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
@@ -69,8 +70,6 @@ class Report:
     data: Mapping[str, Any]
 
     def __post_init__(self) -> None:
-        import json
-
         try:
             json.dumps(self.data, allow_nan=False)
         except (TypeError, ValueError) as exc:

@@ -243,7 +243,7 @@ def _cmd_stage(args: argparse.Namespace) -> int:
 
     stage_cls = get_stage(args.name)
     settings = load_settings(args.config, [*args.overrides, f'pipeline.stages=["{args.name}"]'])
-    config = build_stage_config(settings, args.name, stage_cls)
+    config = settings.config_of(args.name)  # the stage is the pipeline here, so it is validated
     stage = stage_cls()
     if not args.input.exists():
         raise UsageError(f"{args.input}: no such file")
@@ -270,14 +270,6 @@ def _cmd_stage(args: argparse.Namespace) -> int:
     write_bundle(encode_artifacts(state), args.out)
     print(f"{args.name}: wrote {args.out} ({', '.join(sorted(state))})")
     return 0
-
-
-def build_stage_config(settings: Any, name: str, stage_cls: Any) -> Any:
-    from .schema import build_config
-
-    if name in settings.stage_configs:
-        return settings.stage_configs[name]
-    return build_config(stage_cls.Config, settings.raw.get("stages", {}).get(name, {}), f"stages.{name}")
 
 
 def _describe(path: Path) -> dict[str, Any]:

@@ -212,18 +212,6 @@ def build_character(rig: Rig, *, timestep_s: float, ground_friction: float = 1.0
     )
 
 
-def _is_leg(bone: str) -> bool:
-    return bone.endswith(("upper_leg", "lower_leg", "foot"))
-
-
-def _subtree(rig: Rig, bone: str) -> set[str]:
-    names = {bone}
-    for b in rig.bones:  # parents come before children
-        if b.parent in names:
-            names.add(b.name)
-    return names
-
-
 def _excluded_pairs(rig: Rig) -> list[tuple[str, str]]:
     """Body pairs that never collide: bones at most two joints apart (the parent filter covers
     one), and the arms against the pelvis and thighs they hang beside."""
