@@ -23,6 +23,17 @@ FloatArray = NDArray[np.float64]
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
 
+def atan2(y: FloatArray, x: FloatArray) -> FloatArray:
+    """``np.arctan2`` on contiguous copies of its arguments, so that it is reproducible.
+
+    NumPy's vectorised float64 ``arctan2`` can round the last bit differently from call to call
+    when an argument is a strided view (seen with numpy 1.26 on AVX-512 machines: the same input
+    gave two results depending on where its temporaries sat in memory). Contiguous inputs take one
+    code path every time, which keeps a stage's output identical between runs.
+    """
+    return np.arctan2(np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(x, dtype=np.float64))
+
+
 def identity(shape: tuple[int, ...] = ()) -> FloatArray:
     """Identity quaternions of shape ``shape + (4,)``."""
     q = np.zeros(shape + (4,))
@@ -107,12 +118,12 @@ def to_euler(q: FloatArray, order: str) -> FloatArray:
     i, j, k = (_AXES[c] for c in order)
     sign = 1.0 if (j - i) % 3 == 1 else -1.0  # +1 for the cyclic orders XYZ, YZX, ZXY
     m = to_matrix(q)
-    cos_middle = np.hypot(m[..., i, i], m[..., i, j])
+    cos_middle = np.hypot(np.ascontiguousarray(m[..., i, i]), np.ascontiguousarray(m[..., i, j]))
     angles = np.stack(
         (
-            np.arctan2(-sign * m[..., j, k], m[..., k, k]),
-            np.arctan2(sign * m[..., i, k], cos_middle),
-            np.arctan2(-sign * m[..., i, j], m[..., i, i]),
+            atan2(-sign * m[..., j, k], m[..., k, k]),
+            atan2(sign * m[..., i, k], cos_middle),
+            atan2(-sign * m[..., i, j], m[..., i, i]),
         ),
         axis=-1,
     )

@@ -68,7 +68,7 @@ def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:
         letters, signs = zip(*(_axis_letter(character.dof_axes[d]) for d in dofs))
         if len(dofs) == 1:
             axis = character.dof_axes[dofs[0]]
-            twist = 2.0 * np.arctan2(q[:, 1:] @ axis, q[:, 0])
+            twist = 2.0 * rot.atan2(q[:, 1:] @ axis, q[:, 0])
             out[:, dofs[0]] = np.angle(np.exp(1j * twist))
             continue
         order = "".join(letters) + "".join(c for c in _LETTERS if c not in letters)

@@ -53,3 +53,17 @@ def test_multiply_composes_like_matrices() -> None:
 def test_bad_order_is_rejected() -> None:
     with pytest.raises(ValueError, match="rotation order"):
         rot.from_euler(np.zeros(3), "XQY")
+
+
+def test_to_euler_is_bitwise_reproducible_on_strided_input() -> None:
+    # Strided views (a joint's column of an (F, J, 4) array) once gave last-bit differences from
+    # call to call depending on where temporaries landed; the stage outputs must repeat exactly.
+    rng = np.random.default_rng(7)
+    q = rot.normalize(rng.normal(size=(400, 18, 4)))[:, 5]
+    first = rot.to_euler(q, "XYZ")
+    keep: list[np.ndarray] = []
+    for _ in range(2000):
+        keep.append(np.empty(int(rng.integers(1, 20000)))[int(rng.integers(0, 8)) :])  # move the heap around
+        if len(keep) > 50:
+            keep.pop(int(rng.integers(0, 50)))
+        np.testing.assert_array_equal(rot.to_euler(q, "XYZ"), first)
