@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 
 from mocap.pipeline import rotations as rot
+from mocap.pipeline.joints import compose_angles
 from mocap.pipeline.motion import Motion, SourceInfo
 
 from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
@@ -39,14 +40,8 @@ def body_positions(character: Character, qpos: np.ndarray) -> np.ndarray:
 
 def _local_rotations(character: Character, qpos: np.ndarray) -> np.ndarray:
     """Bone local rotations ``(T, B, 4)`` in MuJoCo's frame from hinge angles (root: its ball)."""
-    frames = qpos.shape[0]
-    local = np.zeros((frames, len(character.bones), 4))
-    local[..., 0] = 1.0
+    local = compose_angles(qpos[:, character.qpos_adr], character.dof_bone, character.dof_axes, len(character.bones))
     local[:, 0] = qpos[:, 3:7]
-    for d in range(len(character.dof_bone)):
-        bone = character.dof_bone[d]
-        step = rot.from_axis_angle(character.dof_axes[d], qpos[:, character.qpos_adr[d]])
-        local[:, bone] = rot.multiply(local[:, bone], step)
     return local
 
 

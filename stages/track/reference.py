@@ -15,13 +15,12 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.errors import StageError
+from mocap.pipeline.joints import split_angles
 from mocap.pipeline.motion import Motion
 
 from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
 
 __all__ = ["Reference", "build_reference", "joint_angles"]
-
-_LETTERS = "XYZ"
 
 
 @dataclass(frozen=True)
@@ -53,29 +52,9 @@ class Reference:
         return int(self.q.shape[0])
 
 
-def _axis_letter(axis: np.ndarray) -> tuple[str, float]:
-    k = int(np.argmax(np.abs(axis)))
-    return _LETTERS[k], float(np.sign(axis[k]))
-
-
 def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:
     """Hinge angles ``(F, D)`` from MuJoCo-frame local rotations ``(F, B, 4)`` of the bones."""
-    frames = local_quat_mj.shape[0]
-    out = np.zeros((frames, len(character.dof_bone)))
-    for bone in np.unique(character.dof_bone):
-        dofs = np.flatnonzero(character.dof_bone == bone)
-        q = local_quat_mj[:, bone]
-        letters, signs = zip(*(_axis_letter(character.dof_axes[d]) for d in dofs))
-        if len(dofs) == 1:
-            axis = character.dof_axes[dofs[0]]
-            twist = 2.0 * rot.atan2(q[:, 1:] @ axis, q[:, 0])
-            out[:, dofs[0]] = np.angle(np.exp(1j * twist))
-            continue
-        order = "".join(letters) + "".join(c for c in _LETTERS if c not in letters)
-        angles = rot.to_euler(q, order)
-        for i, d in enumerate(dofs):
-            out[:, d] = signs[i] * angles[:, i]
-    return out
+    return split_angles(local_quat_mj, character.dof_bone, character.dof_axes)
 
 
 def build_reference(motion: Motion, character: Character, control_rate_hz: float) -> Reference:

@@ -1,0 +1,56 @@
+"""Joint angles: a bone's local rotation split into the angles of its rotational DOFs, and back.
+
+A bone with DOF axes ``a1, a2, a3`` (signed coordinate axes, the first outermost) rotates by
+``R = R(a1, t1) R(a2, t2) R(a3, t3)``, as a chain of hinges does in the physics engine. A ball joint
+(three DOFs) is an intrinsic Euler decomposition in its axes' order; a universal joint (two) drops
+the third angle, and a hinge (one) keeps the twist about its axis: composing the angles back gives
+the nearest rotation the joint can make. Works in any frame, given the axes in that frame.
+
+Shapes: ``F`` frames, ``B`` bones, ``D`` DOFs; ``dof_bone`` ``(D,)`` gives each DOF's bone and
+``dof_axes`` ``(D, 3)`` its unit axis, DOFs of one bone consecutive and outermost first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import rotations as rot
+from .rotations import FloatArray
+
+__all__ = ["split_angles", "compose_angles"]
+
+_LETTERS = "XYZ"
+
+
+def _letter(axis: FloatArray) -> tuple[str, float]:
+    k = int(np.argmax(np.abs(axis)))
+    return _LETTERS[k], float(np.sign(axis[k]))
+
+
+def split_angles(local_quat_wxyz: FloatArray, dof_bone: np.ndarray, dof_axes: FloatArray) -> FloatArray:
+    """DOF angles ``(F, D)`` (radians) of local rotations ``(F, B, 4)``."""
+    frames = local_quat_wxyz.shape[0]
+    out = np.zeros((frames, len(dof_bone)))
+    for bone in np.unique(dof_bone):
+        dofs = np.flatnonzero(dof_bone == bone)
+        q = local_quat_wxyz[:, bone]
+        if len(dofs) == 1:
+            axis = dof_axes[dofs[0]]
+            twist = 2.0 * rot.atan2(q[:, 1:] @ axis, q[:, 0])
+            out[:, dofs[0]] = np.angle(np.exp(1j * twist))
+            continue
+        letters, signs = zip(*(_letter(dof_axes[d]) for d in dofs))
+        order = "".join(letters) + "".join(c for c in _LETTERS if c not in letters)
+        angles = rot.to_euler(q, order)
+        for i, d in enumerate(dofs):
+            out[:, d] = signs[i] * angles[:, i]
+    return out
+
+
+def compose_angles(angles: FloatArray, dof_bone: np.ndarray, dof_axes: FloatArray, num_bones: int) -> FloatArray:
+    """Local rotations ``(F, B, 4)`` from DOF angles ``(F, D)``; bones without DOFs stay identity."""
+    local = rot.identity((angles.shape[0], num_bones))
+    for d in range(len(dof_bone)):
+        bone = int(dof_bone[d])
+        local[:, bone] = rot.multiply(local[:, bone], rot.from_axis_angle(dof_axes[d], angles[:, d]))
+    return local
