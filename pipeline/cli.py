@@ -84,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     inspect = sub.add_parser("inspect", help="skeleton tree, frames, fps, units of a file or intermediate")
     inspect.add_argument("path", type=Path, metavar="PATH")
     inspect.add_argument("--json", action="store_true", help="machine-readable output")
+    inspect.add_argument("--save-mapping", type=Path, metavar="FILE",
+                         help="write the detected rig mapping as a preset TOML to edit (stages.map.mapping_file)")
     _common(inspect)
 
     cache = sub.add_parser("cache", help="cache info, clear, gc")
@@ -272,7 +274,8 @@ def _cmd_stage(args: argparse.Namespace) -> int:
     return 0
 
 
-def _describe(path: Path) -> dict[str, Any]:
+def _describe(path: Path) -> tuple[Any, dict[str, Any]]:
+    """What ``inspect`` shows of a file, and its first motion."""
     from .motion import Motion
 
     if path.suffix.lower() == ".mcb":
@@ -291,7 +294,7 @@ def _describe(path: Path) -> dict[str, Any]:
         raise UsageError(f"{path}: holds no motion")
     m = motions[0]
     skel = m.skeleton
-    return {
+    return m, {
         "file": str(path),
         "format": kind,
         "clip": m.name,
@@ -313,7 +316,8 @@ def _describe(path: Path) -> dict[str, Any]:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     if not args.path.is_file():
         raise UsageError(f"{args.path}: no such file")
-    info = _describe(args.path)
+    motion, info = _describe(args.path)
+    info["mapping"] = _mapping_summary(motion, args.save_mapping)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -330,7 +334,31 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
             show(c, depth + 1)
 
     show(0, 0)
+    mapping = info["mapping"]
+    if "preset" in mapping:
+        print(f"  maps onto the rig with {mapping['preset']} (confidence {mapping['confidence']:.2f})"
+              + (f"; unmapped: {', '.join(mapping['unmapped'])}" if mapping["unmapped"] else ""))
+    else:
+        print(f"  does not map onto the rig: {mapping['refused']}")
+    if args.save_mapping:
+        print(f"  mapping saved to {args.save_mapping}")
     return 0
+
+
+def _mapping_summary(motion: Any, save_to: Path | None) -> dict[str, Any]:
+    """The rig mapping the map stage would detect for a motion."""
+    from mocap.stages.map import detect_mapping, mapping_toml
+
+    try:
+        mapping, _ = detect_mapping(motion.skeleton)
+    except MocapError as exc:
+        if save_to:
+            raise
+        return {"refused": str(exc)}
+    if save_to:
+        save_to.write_text(mapping_toml(mapping, motion.skeleton), encoding="utf-8")
+    names = motion.skeleton.names
+    return {"preset": mapping.preset, "confidence": mapping.confidence, "unmapped": [names[j] for j in mapping.unmapped]}
 
 
 def _cmd_cache(args: argparse.Namespace) -> int:

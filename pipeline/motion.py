@@ -72,6 +72,11 @@ class SourceInfo:
         object.__setattr__(self, "channels", tuple(tuple(c) for c in self.channels))
         object.__setattr__(self, "extras", MappingProxyType(dict(self.extras)))
 
+    def on_new_skeleton(self, **extras: Any) -> "SourceInfo":
+        """The same origin (file, format, units, up axis) for a motion on another skeleton: the
+        per-joint channel layout is dropped, ``extras`` are added to the existing ones."""
+        return dataclasses.replace(self, rotation_orders=(), channels=(), extras={**dict(self.extras), **extras})
+
     def to_json(self) -> dict[str, Any]:
         return {
             "path": self.path,

@@ -9,7 +9,7 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.joints import compose_angles
-from mocap.pipeline.motion import Motion, SourceInfo
+from mocap.pipeline.motion import Motion
 
 from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
 from .reference import Reference
@@ -68,12 +68,5 @@ def to_motion(character: Character, qpos: np.ndarray, tick_dt: float, template: 
         frame_time_s=Fraction(template.frame_time_s),
         root_translation_m=root,
         local_rotations_quat_wxyz=ours,
-        source=SourceInfo(
-            path=template.source.path,
-            format=template.source.format,
-            units=template.source.units,
-            meters_per_unit=template.source.meters_per_unit,
-            up_axis=template.source.up_axis,
-            extras={"simulated": "mujoco"},
-        ),
+        source=template.source.on_new_skeleton(simulated="mujoco"),
     )

@@ -57,15 +57,15 @@ def test_invalid_settings_say_what_is_expected(override: str, message: str) -> N
 
 
 def test_stage_not_installed_names_the_available_ones() -> None:
-    with pytest.raises(ConfigError, match=r"Invalid stage 'map': not installed. Available stages: \['export', 'import', 'track'\]"):
-        load_settings([], ['pipeline.stages=["import", "map", "track", "export"]'])
+    with pytest.raises(ConfigError, match=r"Invalid stage 'smooth': not installed. Available stages: \['export', 'import', 'map', 'track'\]"):
+        load_settings([], ['pipeline.stages=["import", "smooth", "track", "export"]'])
 
 
 def test_cli_config_errors_exit_2_with_one_line(tmp_path: Path) -> None:
-    result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "out", "--set", 'pipeline.stages=["import","map","export"]')
+    result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "out", "--set", 'pipeline.stages=["import","smooth","export"]')
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0
-    assert "Invalid stage 'map': not installed. Available stages: ['export', 'import', 'track']" in result.stderr
+    assert "Invalid stage 'smooth': not installed. Available stages: ['export', 'import', 'map', 'track']" in result.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text("[stages.export\n")
     result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "out", "-c", bad)

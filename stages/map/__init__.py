@@ -1,0 +1,107 @@
+"""The ``map`` stage: any humanoid skeleton onto the 18-bone rig.
+
+Modules: :mod:`.names` (name normalisation), :mod:`.mapping` (presets in ``configs/mappings``,
+their scores, the :class:`~.mapping.Mapping` they give), :mod:`.topology` (mapping by shape, and
+the refusal of non-humanoids), :mod:`.retarget` (the motion onto the rig from world bone
+directions), :mod:`.measures` (how faithful the result is). Consumes ``source``, produces ``rig``
+and the ``mapping`` report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping as MappingABC
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from mocap.pipeline.artifacts import Report
+from mocap.pipeline.errors import ConfigError
+from mocap.pipeline.motion import Motion
+from mocap.pipeline.rig import load_rig
+from mocap.pipeline.skeleton import Skeleton
+from mocap.pipeline.stage import Stage, StageContext
+
+from .mapping import Mapping, best_preset, load_preset, mapping_toml, preset_names, resolve
+from .measures import mapping_measures
+from .retarget import retarget
+from .topology import map_by_topology
+
+__all__ = ["MapConfig", "MapStage", "Mapping", "detect_mapping", "mapping_toml", "preset_names"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MapConfig:
+    """``[stages.map]``.
+
+    Attributes:
+        preset: "auto" (score every preset, else map by topology), "topology", or a preset name
+            from ``configs/mappings`` (``mocap plugins`` lists them).
+        mapping_file: a mapping TOML of your own (the format of ``configs/mappings``); overrides
+            ``preset``. Relative paths are from the working folder.
+        scale: "rig" keeps the rig's Table I size (what the physics stage simulates); "source"
+            scales the rig to the source's leg length.
+        rig: the rig preset or TOML file to map onto.
+    """
+
+    preset: str = "auto"
+    mapping_file: str = ""
+    scale: Literal["rig", "source"] = "rig"
+    rig: str = "paper18"
+
+    def __post_init__(self) -> None:
+        if self.preset not in ("auto", "topology") and self.preset not in preset_names():
+            raise ConfigError(f"stages.map.preset: Invalid preset {self.preset!r}. Valid names: {['auto', 'topology', *preset_names()]}")
+
+
+def detect_mapping(skeleton: Skeleton, config: MapConfig = MapConfig()) -> tuple[Mapping, dict[str, float]]:
+    """The mapping ``config`` asks for, and every preset's coverage of the skeleton's names."""
+    if config.mapping_file:
+        preset = load_preset(Path(config.mapping_file))
+        mapping = resolve(preset, skeleton)
+        return Mapping(**{**mapping.__dict__, "preset": f"file:{Path(config.mapping_file).name}"}), {}
+    if config.preset == "topology":
+        return map_by_topology(skeleton), {}
+    if config.preset != "auto":
+        return resolve(load_preset(config.preset), skeleton), {}
+    preset, _, table = best_preset(skeleton)
+    if preset is not None:
+        return resolve(preset, skeleton), table
+    return map_by_topology(skeleton), table
+
+
+class MapStage(Stage):
+    """Map the clip onto the 18-bone rig."""
+
+    name = "map"
+    version = "1"
+    consumes = ("source",)
+    produces = ("rig", "mapping")
+    Config = MapConfig
+
+    def fingerprint(self, config: MapConfig, context: StageContext) -> MappingABC[str, str]:
+        if config.mapping_file:
+            path = Path(config.mapping_file)
+            return {"mapping_file": path.read_text(encoding="utf-8") if path.is_file() else "missing"}
+        return {}
+
+    def run(self, inputs: MappingABC[str, Any], config: MapConfig, context: StageContext) -> MappingABC[str, Any]:
+        source: Motion = inputs["source"]
+        rig = load_rig(config.rig)
+        mapping, scores = detect_mapping(source.skeleton, config)
+        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source")
+        names = source.skeleton.names
+        report: dict[str, Any] = {
+            "preset": mapping.preset,
+            "confidence": mapping.confidence,
+            "mapped": {bone: joints for bone, joints in mapping.named(source.skeleton).items() if joints},
+            "unmapped": [names[j] for j in mapping.unmapped],
+            "clamped_frames": result.clamped_frames,
+            "scale": round(result.scale, 6),
+            **mapping_measures(source, mapping, result.motion, rig),
+        }
+        if scores:
+            report["preset_scores"] = scores
+        for bone, count in result.clamped_frames.items():
+            if count > 0.2 * source.num_frames:
+                context.warn(f"map: {bone} was outside its joint limits on {count} of {source.num_frames} frames (clamped)")
+        return {"rig": result.motion, "mapping": Report(report)}

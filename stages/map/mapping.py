@@ -1,0 +1,221 @@
+"""Which source joints make up each rig bone: presets, their scores, and the Mapping they give.
+
+A :class:`Mapping` names, for every rig bone, the source joints folded into it (the first one starts
+the bone) and where the bone ends (a joint, an end site, or the mean of a hand's finger roots),
+as indices into the source's points: joints ``0..J-1`` then end sites ``J..J+E-1``, the layout of
+:func:`mocap.pipeline.kinematics.world_positions`.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from mocap.pipeline.conventions import RIG_BONES
+from mocap.pipeline.errors import ConfigError
+from mocap.pipeline.skeleton import Skeleton
+
+from .names import key
+
+__all__ = ["Mapping", "Preset", "ESSENTIAL", "load_preset", "preset_names", "best_preset", "resolve", "mapping_toml"]
+
+#: Rig bones a humanoid must provide (``hip_to_torso``, ``torso`` and the shoulders may fold away).
+ESSENTIAL = tuple(b for b in RIG_BONES if b not in ("hip_to_torso", "torso", "left_shoulder", "right_shoulder"))
+_NEXT = {  # the rig bones whose start ends each non-leaf bone, first found wins
+    "hip": ("torso", "neck"),
+    "hip_to_torso": ("torso", "neck"),
+    "torso": ("neck",),
+    "left_shoulder": ("left_upper_arm",),
+    "left_upper_arm": ("left_lower_arm",),
+    "left_lower_arm": ("left_hand",),
+    "right_shoulder": ("right_upper_arm",),
+    "right_upper_arm": ("right_lower_arm",),
+    "right_lower_arm": ("right_hand",),
+    "left_upper_leg": ("left_lower_leg",),
+    "left_lower_leg": ("left_foot",),
+    "right_upper_leg": ("right_lower_leg",),
+    "right_lower_leg": ("right_foot",),
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mapping:
+    """A source skeleton's joints assigned to the rig.
+
+    Attributes:
+        preset: the preset's name, ``"topology"``, or ``"file:<name>"``.
+        confidence: 0..1, how much of the rig the source names (or shape) account for.
+        chains: rig bone -> source joint indices folded into it, the bone's start first (may be empty
+            for ``hip_to_torso``, ``torso`` and shoulders).
+        ends: rig bone -> point indices whose mean is where the bone ends (joints or end sites).
+        unmapped: source joints that belong to no rig bone (fingers, props, roots above the hips).
+    """
+
+    preset: str
+    confidence: float
+    chains: dict[str, tuple[int, ...]]
+    ends: dict[str, tuple[int, ...]]
+    unmapped: tuple[int, ...]
+
+    def start(self, bone: str) -> int | None:
+        chain = self.chains.get(bone, ())
+        return chain[0] if chain else None
+
+    def named(self, skeleton: Skeleton) -> dict[str, list[str]]:
+        return {b: [skeleton.names[j] for j in self.chains.get(b, ())] for b in RIG_BONES}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Preset:
+    name: str
+    description: str
+    bones: dict[str, tuple[str, ...]]  # rig bone -> normalised keys, both sides
+    pass_through: tuple[str, ...]
+
+
+def _mirror(k: str) -> str:
+    return ("R:" + k[2:]) if k.startswith("L:") else ("L:" + k[2:]) if k.startswith("R:") else k
+
+
+def _parse(data: dict[str, Any], where: str) -> Preset:
+    bones_in = data.get("bones")
+    if not isinstance(bones_in, dict):
+        raise ConfigError(f"{where}: expected a [bones] table of rig bone = [source joint names], got {type(bones_in).__name__}")
+    bones: dict[str, tuple[str, ...]] = {}
+    for bone, names in bones_in.items():
+        if bone not in RIG_BONES:
+            raise ConfigError(f"{where}: Invalid rig bone name {bone!r}. Valid names: {list(RIG_BONES)}")
+        if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+            raise ConfigError(f"{where}: bones.{bone}: expected a list of joint names, got {names!r}")
+        bones[bone] = tuple(key(n) for n in names)
+    for bone in list(bones):
+        if bone.startswith("left_"):
+            twin = "right_" + bone[5:]
+            bones.setdefault(twin, tuple(_mirror(k) for k in bones[bone]))
+    passing = data.get("pass_through", [])
+    if not isinstance(passing, list):
+        raise ConfigError(f"{where}: pass_through: expected a list of joint names, got {passing!r}")
+    keys = tuple(key(n) for n in passing)
+    return Preset(
+        name=str(data.get("name", Path(where).stem)),
+        description=str(data.get("description", "")),
+        bones=bones,
+        pass_through=keys + tuple(_mirror(k) for k in keys),
+    )
+
+
+def preset_names() -> list[str]:
+    folder = resources.files("mocap.configs").joinpath("mappings")
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_preset(name_or_path: str | Path) -> Preset:
+    """A preset by name (``configs/mappings/<name>.toml``) or from a TOML file."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml":
+        if not path.is_file():
+            raise ConfigError(f"{path}: mapping file not found")
+        text, where = path.read_text(encoding="utf-8"), str(path)
+    else:
+        names = preset_names()
+        if str(name_or_path) not in names:
+            raise ConfigError(f"Invalid mapping preset {str(name_or_path)!r}. Valid names: {names}")
+        text = resources.files("mocap.configs").joinpath(f"mappings/{name_or_path}.toml").read_text(encoding="utf-8")
+        where = f"configs/mappings/{name_or_path}.toml"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return _parse(data, where)
+
+
+def _score(preset: Preset, keys: dict[str, int]) -> tuple[float, int, float]:
+    """Coverage of the essential bones, names found, and the share of the preset's names found."""
+    covered = sum(1 for b in ESSENTIAL if any(k in keys for k in preset.bones.get(b, ())))
+    listed = [k for names in preset.bones.values() for k in names]
+    found = sum(1 for k in listed if k in keys)
+    return covered / len(ESSENTIAL), found, found / max(1, len(listed))
+
+
+def best_preset(skeleton: Skeleton) -> tuple[Preset | None, float, dict[str, float]]:
+    """The preset that names most of this skeleton, its coverage, and every preset's coverage."""
+    keys = {key(n): i for i, n in enumerate(skeleton.names)}
+    scored = []
+    for name in preset_names():
+        preset = load_preset(name)
+        scored.append((_score(preset, keys), name, preset))
+    scored.sort(key=lambda s: s[0], reverse=True)
+    table = {name: round(score[0], 3) for score, name, _ in scored}
+    (coverage, _, _), _, top = scored[0]
+    return (top if coverage == 1.0 else None), coverage, table
+
+
+def _sites(skeleton: Skeleton, joint: int) -> list[int]:
+    return [skeleton.num_joints + i for i, p in enumerate(skeleton.end_site_parents) if p == joint]
+
+
+def _tip(skeleton: Skeleton, joint: int) -> tuple[int, ...]:
+    """The far end of a limb tip (head, foot) starting at ``joint``: down its single-child line to
+    the end site, or to the joint where it branches."""
+    at = joint
+    while len(skeleton.children(at)) == 1 and not _sites(skeleton, at):
+        at = skeleton.children(at)[0]
+    sites = _sites(skeleton, at)
+    if sites and not skeleton.children(at):
+        return (sites[0],)
+    return (at,) if at != joint else tuple(skeleton.children(at)) or tuple(sites[:1]) or (joint,)
+
+
+def _palm(skeleton: Skeleton, joint: int) -> tuple[int, ...]:
+    """Where a hand starting at ``joint`` ends: the mean of its finger roots, else its tip."""
+    children = skeleton.children(joint)
+    return tuple(children) if len(children) > 1 else _tip(skeleton, joint)
+
+
+def resolve(preset: Preset, skeleton: Skeleton) -> Mapping:
+    """Apply a preset's names to a skeleton."""
+    keys = {key(n): i for i, n in enumerate(skeleton.names)}
+    chains: dict[str, tuple[int, ...]] = {}
+    for bone in RIG_BONES:
+        chains[bone] = tuple(keys[k] for k in preset.bones.get(bone, ()) if k in keys)
+    missing = [b for b in ESSENTIAL if not chains[b]]
+    if missing:
+        raise ConfigError(f"mapping {preset.name!r}: no source joint found for {missing}")
+    coverage, _, precision = _score(preset, keys)
+    return finish(preset.name, coverage * (0.5 + 0.5 * precision), chains, skeleton, passing={keys[k] for k in preset.pass_through if k in keys})
+
+
+def finish(name: str, confidence: float, chains: dict[str, tuple[int, ...]], skeleton: Skeleton, passing: set[int] | None = None) -> Mapping:
+    """Work out the bones' end points and the unmapped joints of a chain assignment."""
+    claimed = {j for c in chains.values() for j in c}
+    ends: dict[str, tuple[int, ...]] = {}
+    for bone in RIG_BONES:
+        if not chains[bone]:
+            continue
+        following = [chains[b][0] for b in _NEXT.get(bone, ()) if chains.get(b)]
+        if following:
+            ends[bone] = (following[0],)
+        elif bone.endswith("hand"):
+            ends[bone] = _palm(skeleton, chains[bone][0])
+        elif bone == "neck" or bone.endswith("foot"):
+            ends[bone] = _tip(skeleton, chains[bone][0])
+    unmapped = tuple(j for j in range(skeleton.num_joints) if j not in claimed and j not in (passing or set()))
+    return Mapping(preset=name, confidence=round(float(confidence), 3), chains=chains, ends=ends, unmapped=unmapped)
+
+
+def mapping_toml(mapping: Mapping, skeleton: Skeleton) -> str:
+    """A mapping as a preset file (both sides written out), to edit and reuse."""
+    passing = [j for j in range(skeleton.num_joints) if j not in mapping.unmapped and not any(j in c for c in mapping.chains.values())]
+    lines = [
+        f'name = "{mapping.preset}"',
+        f'description = "saved from {mapping.preset}"',
+        "pass_through = [" + ", ".join(f'"{skeleton.names[j]}"' for j in passing) + "]",
+        "[bones]",
+    ]
+    for bone in RIG_BONES:
+        names = ", ".join(f'"{skeleton.names[j]}"' for j in mapping.chains.get(bone, ()))
+        lines.append(f"{bone} = [{names}]")
+    return "\n".join(lines) + "\n"

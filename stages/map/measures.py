@@ -1,0 +1,99 @@
+"""How faithful a mapped motion is to its source: bone directions, foot sliding, foot height."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from mocap.pipeline.kinematics import forward_kinematics, world_positions
+from mocap.pipeline.motion import Motion
+from mocap.pipeline.rig import Rig
+
+from .mapping import Mapping, load_preset, resolve
+from .retarget import _sole_points, bone_segments, planted_frames
+
+__all__ = ["MEASURED", "direction_errors", "mapping_measures", "planted_sliding"]
+
+#: The bones whose world directions are compared; "spine" runs from the hips to the neck.
+MEASURED = (
+    "spine",
+    "neck",
+    "left_upper_arm",
+    "left_lower_arm",
+    "right_upper_arm",
+    "right_lower_arm",
+    "left_upper_leg",
+    "left_lower_leg",
+    "right_upper_leg",
+    "right_lower_leg",
+)
+
+
+def _directions(mapping: Mapping, points: np.ndarray) -> dict[str, np.ndarray]:
+    segments = bone_segments(mapping, points)
+    out = {b: segments[b][1] - segments[b][0] for b in MEASURED if b in segments}
+    hip, neck = mapping.start("hip"), mapping.start("neck")
+    if hip is not None and neck is not None:
+        out["spine"] = points[..., neck, :] - points[..., hip, :]
+    return out
+
+
+def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion) -> dict[str, np.ndarray]:
+    """Angle ``(F,)`` in degrees between each measured rig bone and its source counterpart."""
+    rig_mapping = resolve(load_preset("rig18"), rig_motion.skeleton)
+    src = _directions(mapping, world_positions(source))
+    ours = _directions(rig_mapping, world_positions(rig_motion))
+    out = {}
+    for bone in MEASURED:
+        if bone in src and bone in ours:
+            a, b = src[bone], ours[bone]
+            cos = np.sum(a * b, axis=-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+            out[bone] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
+
+
+def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float) -> float:
+    """Mean horizontal speed (cm/s) of ``ankle`` ``(F, 3)`` between consecutive planted frames."""
+    both = planted[1:] & planted[:-1]
+    if not both.any():
+        return 0.0
+    speed = np.linalg.norm(np.diff(ankle[:, [0, 2]], axis=0), axis=1) / frame_time_s
+    return float(100.0 * speed[both].mean())
+
+
+def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: Rig) -> dict[str, Any]:
+    """The quality measures of a mapped clip, for ``report.json``."""
+    errors = direction_errors(source, mapping, rig_motion)
+    every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
+    src_points = world_positions(source)
+    rig_pos, rig_rot = forward_kinematics(rig_motion)
+    names = rig_motion.skeleton.names
+    dt = float(source.frame_time_s)
+    sliding: dict[str, dict[str, float]] = {}
+    lowest = np.inf
+    from mocap.pipeline import rotations as rot
+
+    for side in ("left", "right"):
+        start = mapping.start(f"{side}_foot")
+        foot = names.index(f"{side}_foot")
+        corners = rig_pos[:, foot, None, :] + rot.rotate(rig_rot[:, foot, None, :], _sole_points(rig, side)[None])
+        lowest = min(lowest, float(corners[..., 1].min()))
+        if start is None:
+            continue
+        planted = planted_frames(src_points[:, start], dt)
+        sliding[side] = {
+            "source_cm_s": round(planted_sliding(src_points[:, start], planted, dt), 3),
+            "rig_cm_s": round(planted_sliding(rig_pos[:, foot], planted, dt), 3),
+            "planted_frames": int(planted.sum()),
+        }
+    return {
+        "direction_error_deg": {
+            "mean": round(float(every.mean()), 3) if every.size else None,
+            "p95": round(float(np.percentile(every, 95)), 3) if every.size else None,
+            "max": round(float(every.max()), 3) if every.size else None,
+            "per_bone": {b: {"mean": round(float(v.mean()), 3), "max": round(float(v.max()), 3)} for b, v in errors.items()},
+        },
+        "stance_sliding": sliding,
+        "lowest_foot_m": round(lowest, 4),
+    }

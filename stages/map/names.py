@@ -1,0 +1,51 @@
+"""Bone-name normalisation: the many spellings of one joint reduced to one key.
+
+``key("mixamorig:LeftUpLeg") == key("LeftUpLeg") == "L:upleg"``; ``key("thigh_l") == "L:thigh"``;
+``key("DEF-upper_arm.L") == "L:upperarm"``; ``key("Character1_Spine") == "spine"``.
+
+Rules, in order: drop everything up to the last ``:`` or ``|`` (namespaces, paths); drop a known
+rig prefix (``Character1_``, ``mixamorig``, ``Bip01``, ``DEF-``, ``ORG-``, ``MCH-``, ``b_``, ``J_Bip_``);
+find the side (``Left``/``Right`` or ``L``/``R`` at either end, as a word of its own or as a
+CamelCase initial such as ``LHipJoint`` or Daz's ``lShldrBend``; ``.L``, ``_l``, ``-L``); lower-case and
+drop separators. The side is a word, never a letter inside one: ``LowerBack`` has no side.
+"""
+
+from __future__ import annotations
+
+import re
+
+__all__ = ["key", "side_of"]
+
+_PREFIX = re.compile(r"^(?:character\d*_|mixamorig\d*_?|bip\d*[_ ]?|def[-_]|org[-_]|mch[-_]|j_bip_|b_)", re.IGNORECASE)
+_SEPARATORS = re.compile(r"[\s_.\-]+")
+
+
+def _split_side(name: str) -> tuple[str | None, str]:
+    lowered = name.lower()
+    for word, side in (("left", "L"), ("right", "R")):
+        if lowered.startswith(word):
+            return side, name[len(word) :]
+        if lowered.endswith(word) and len(name) > len(word):
+            return side, name[: -len(word)]
+    match = re.match(r"^([LlRr])(?:[_.\- ]+|(?=[A-Z]))", name)  # "L_Hip", "LHipJoint", "lShldrBend"
+    if match:
+        return match.group(1).upper(), name[match.end() :]
+    match = re.search(r"(?:[_.\- ]+)([LlRr])$", name)  # "thigh_l", "hand.L", "Arm-R"
+    if match:
+        return match.group(1).upper(), name[: match.start()]
+    return None, name
+
+
+def key(name: str) -> str:
+    """The normalised key of a joint name: ``"<side>:<core>"`` or ``"<core>"``."""
+    base = re.split(r"[:|]", name)[-1]
+    base = _PREFIX.sub("", base.strip())
+    side, core = _split_side(base.strip("_.- "))
+    core = _SEPARATORS.sub("", core).lower()
+    return f"{side}:{core}" if side else core
+
+
+def side_of(name: str) -> str | None:
+    """``"L"``, ``"R"`` or ``None`` for a joint name."""
+    k = key(name)
+    return k[0] if len(k) > 1 and k[1] == ":" else None

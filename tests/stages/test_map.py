@@ -1,0 +1,192 @@
+"""The map stage: skeleton recognition, topology fallback, retargeting quality, refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocap.converters.bvh import read_bvh
+from mocap.pipeline import StageContext
+from mocap.pipeline.motion import Motion
+from mocap.pipeline.skeleton import Skeleton
+from mocap.stages.map import MapConfig, MapStage, detect_mapping
+from mocap.stages.map.mapping import ESSENTIAL
+from mocap.stages.map.names import key
+
+from ..conftest import BVH_DIR, BVH_FILES, REPO, run_cli
+
+# What each corpus file is (SOURCES.md), and one joint per side that must land on the rig's left.
+EXPECTED = {
+    "Boxing_Toes.bvh": ("biovision", "LeftHip", "LeftShoulder"),
+    "bvhtoolbox_walk01.bvh": ("lafan1", "LeftUpLeg", "LeftArm"),
+    "cmu_3dsmax_131_01_walk.bvh": ("cmu_3dsmax", "LeftHip", "LeftShoulder"),
+    "cmu_3dsmax_scaled_131_03_hop_meters.bvh": ("cmu_3dsmax", "LeftHip", "LeftShoulder"),
+    "cmu_cgspeed_01_01_jump.bvh": ("cmu_cgspeed", "LeftUpLeg", "LeftArm"),
+    "cmu_cgspeed_02_01_walk.bvh": ("cmu_cgspeed", "LeftUpLeg", "LeftArm"),
+    "cmu_cgspeed_09_03_run.bvh": ("cmu_cgspeed", "LeftUpLeg", "LeftArm"),
+    "mocapbank_sit_stand.bvh": ("biovision", "LeftHip", "LeftShoulder"),
+}
+
+
+def test_every_corpus_file_is_listed() -> None:
+    assert sorted(EXPECTED) == [p.name for p in BVH_FILES]
+
+
+@pytest.mark.parametrize(
+    ("spellings", "expected"),
+    [
+        (["mixamorig:LeftUpLeg", "LeftUpLeg", "Left_UpLeg", "left-up-leg", "LEFTUPLEG"], "L:upleg"),
+        (["thigh_l", "thigh.L", "L_Thigh", "Bip01 L Thigh", "DEF-thigh.L"], "L:thigh"),
+        (["Character1_Spine", "Spine", "mixamorig:Spine"], "spine"),
+        (["RightForeArm", "Right_ForeArm", "R_ForeArm"], "R:forearm"),
+        (["lShldrBend"], "L:shldrbend"),
+    ],
+)
+def test_names_normalise_to_one_key(spellings: list[str], expected: str) -> None:
+    assert {key(s) for s in spellings} == {expected}
+
+
+def test_a_side_is_a_word_not_a_letter() -> None:
+    assert key("LowerBack") == "lowerback" and key("lowerback") == "lowerback" and key("Ribcage") == "ribcage"
+
+
+def _map(motion: Motion, **settings: str) -> tuple[Motion, dict]:  # type: ignore[type-arg]
+    out = MapStage().run({"source": motion}, MapConfig(**settings), StageContext(clip=motion.name, input_path=Path(motion.name), warn=lambda _: None))
+    return out["rig"], dict(out["mapping"].data)
+
+
+@pytest.fixture(scope="module")
+def corpus() -> dict[str, Motion]:
+    return {p.name: read_bvh(p)[0] for p in BVH_FILES}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_corpus_maps_with_the_right_preset_and_sides(corpus: dict[str, Motion], name: str) -> None:
+    preset, left_leg, left_arm = EXPECTED[name]
+    rig, report = _map(corpus[name])
+    assert report["preset"] == preset
+    assert report["mapped"]["left_upper_leg"][0] == left_leg
+    assert report["mapped"]["left_upper_arm"][0] == left_arm
+    assert report["mapped"]["right_upper_leg"][0] == left_leg.replace("Left", "Right")
+    assert rig.skeleton.names[:3] == ("hip", "hip_to_torso", "torso") and rig.num_frames == corpus[name].num_frames
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_topology_finds_the_same_limbs_without_names(corpus: dict[str, Motion], name: str) -> None:
+    source = corpus[name]
+    skeleton = source.skeleton
+    anonymous = Skeleton(  # names that say nothing, in the same tree
+        names=tuple(f"joint{i}" for i in range(skeleton.num_joints)),
+        parents=skeleton.parents,
+        offsets_m=skeleton.offsets_m,
+        end_site_parents=skeleton.end_site_parents,
+        end_site_offsets_m=skeleton.end_site_offsets_m,
+    )
+    named, _ = detect_mapping(skeleton)
+    by_shape, scores = detect_mapping(anonymous)
+    assert by_shape.preset == "topology" and max(scores.values()) < 1.0
+    for bone in ESSENTIAL:
+        assert by_shape.start(bone) == named.start(bone), (bone, skeleton.names[by_shape.start(bone)])
+
+
+def _angles(report: dict) -> tuple[float, float]:  # type: ignore[type-arg]
+    d = report["direction_error_deg"]
+    return d["mean"], d["p95"]
+
+
+@pytest.mark.parametrize("name", [n for n in sorted(EXPECTED) if n != "mocapbank_sit_stand.bvh"])
+def test_bone_directions_follow_the_source(corpus: dict[str, Motion], name: str) -> None:
+    _, report = _map(corpus[name])
+    mean, p95 = _angles(report)
+    assert mean <= 3.0 and p95 <= 8.0, report["direction_error_deg"]
+
+
+def test_a_pose_past_the_rig_limits_is_clamped_and_counted(corpus: dict[str, Motion]) -> None:
+    # mocapbank's sit-to-stand folds the trunk onto the thighs (about 145 degrees of hip flexion,
+    # Table II allows 1.9 rad): the legs are clamped, counted, and the rest still follows.
+    _, report = _map(corpus["mocapbank_sit_stand.bvh"])
+    assert report["clamped_frames"]["left_upper_leg"] > 100
+    per_bone = report["direction_error_deg"]["per_bone"]
+    assert per_bone["left_upper_arm"]["mean"] <= 3.0 and per_bone["neck"]["mean"] <= 3.0
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_planted_feet_stay_planted_and_above_the_floor(corpus: dict[str, Motion], name: str) -> None:
+    _, report = _map(corpus[name])
+    for side, slide in report["stance_sliding"].items():
+        assert slide["rig_cm_s"] <= slide["source_cm_s"] + 2.0, (side, slide)
+    assert report["lowest_foot_m"] >= -0.005
+
+
+def test_rig_motion_maps_onto_itself() -> None:
+    (walk,) = read_bvh(REPO / "configs" / "motions" / "walk.bvh")
+    rig, report = _map(walk)
+    assert report["preset"] == "rig18" and report["unmapped"] == []
+    np.testing.assert_allclose(rig.root_translation_m[:, [0, 2]], walk.root_translation_m[:, [0, 2]], atol=1e-6)
+    assert report["direction_error_deg"]["mean"] <= 0.5
+
+
+def test_scale_source_sizes_the_rig_to_the_source(corpus: dict[str, Motion]) -> None:
+    source = corpus["cmu_cgspeed_02_01_walk.bvh"]
+    kept, report = _map(source)
+    scaled, _ = _map(source, scale="source")
+    ratio = np.linalg.norm(scaled.skeleton.offsets_m[13]) / np.linalg.norm(kept.skeleton.offsets_m[13])
+    assert ratio == pytest.approx(1.0 / report["scale"], rel=1e-6)
+    # The scaled rig's hips travel the source's path.
+    hips = source.root_translation_m
+    assert np.ptp(scaled.root_translation_m[:, 2]) == pytest.approx(np.ptp(hips[:, 2]), rel=0.05)
+
+
+NON_HUMANOIDS = {
+    # A 5-bone chain (like the 3ds Max box rig): no branching at all.
+    "chain5": ("ROOT Bone001\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+               + "".join(f" JOINT Bone00{i}\n {{\n OFFSET 0 20 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n" for i in range(2, 6))
+               + " End Site\n {\n OFFSET 0 20 0\n }\n" + " }\n" * 4 + "}\n", 15),
+    # A four-legged animal: legs go down, but the spine runs forward, not up.
+    "quadruped": (None, 0),
+}
+
+
+def _quadruped_bvh() -> str:
+    def chain(name: str, offset: tuple[float, float, float], links: int, step: tuple[float, float, float]) -> str:
+        out = f"JOINT {name}0\n{{\nOFFSET {offset[0]} {offset[1]} {offset[2]}\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        for i in range(1, links):
+            out += f"JOINT {name}{i}\n{{\nOFFSET {step[0]} {step[1]} {step[2]}\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        out += f"End Site\n{{\nOFFSET {step[0]} {step[1]} {step[2]}\n}}\n" + "}\n" * links
+        return out
+
+    body = "ROOT Hip\n{\nOFFSET 0 60 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+    body += chain("BackLegL", (10, 0, 0), 3, (0, -20, 0)) + chain("BackLegR", (-10, 0, 0), 3, (0, -20, 0)) + chain("Tail", (0, 0, -10), 3, (0, 0, -15))
+    body += "JOINT Spine\n{\nOFFSET 0 0 40\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+    body += chain("FrontLegL", (10, 0, 0), 3, (0, -20, 0)) + chain("FrontLegR", (-10, 0, 0), 3, (0, -20, 0)) + chain("Neck", (0, 5, 10), 2, (0, 10, 10))
+    body += "}\n}\n"
+    return body
+
+
+@pytest.mark.parametrize("case", ["chain5", "quadruped"])
+def test_non_humanoids_are_refused_with_the_reason(tmp_path: Path, case: str) -> None:
+    hierarchy = NON_HUMANOIDS[case][0] or _quadruped_bvh()
+    channels = hierarchy.count("CHANNELS 6") * 6 + hierarchy.count("CHANNELS 3") * 3
+    path = tmp_path / f"{case}.bvh"
+    path.write_text("HIERARCHY\n" + hierarchy + "MOTION\nFrames: 2\nFrame Time: 0.033333\n" + ("0 " * channels + "\n") * 2)
+    result = run_cli("run", path, "-o", tmp_path / "out", "--no-cache", "--set", 'pipeline.stages=["import","map","export"]')
+    assert result.returncode == 1
+    assert "not a humanoid skeleton" in result.stderr + result.stdout
+    assert "Traceback" not in result.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [c["status"] for c in summary["results"]] == ["failed"] and summary["failures"][0]["stage"] == "map"
+
+
+def test_inspect_names_the_preset_and_saves_an_editable_mapping(tmp_path: Path) -> None:
+    saved = tmp_path / "mine.toml"
+    result = run_cli("inspect", BVH_DIR / "cmu_3dsmax_131_01_walk.bvh", "--json", "--save-mapping", saved)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["mapping"]["preset"] == "cmu_3dsmax"
+    text = saved.read_text().replace('left_upper_leg = ["LeftHip"]', 'left_upper_leg = ["LeftKnee"]')  # an edit
+    saved.write_text(text)
+    source = read_bvh(BVH_DIR / "cmu_3dsmax_131_01_walk.bvh")[0]
+    _, report = _map(source, mapping_file=str(saved))
+    assert report["preset"] == "file:mine.toml" and report["mapped"]["left_upper_leg"] == ["LeftKnee"]
