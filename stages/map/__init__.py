@@ -9,12 +9,16 @@ and the ``mapping`` report.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping as MappingABC
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from mocap.pipeline.artifacts import Report
+from mocap.pipeline.kinematics import world_positions
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import load_rig
@@ -41,12 +45,15 @@ class MapConfig:
         scale: "rig" keeps the rig's Table I size (what the physics stage simulates); "source"
             scales the rig to the source's leg length.
         rig: the rig preset or TOML file to map onto.
+        drop_reference_pose: drop a first frame that is a reference pose rather than part of the
+            take (the cgspeed CMU files start with a T-pose: a jump no other frame makes).
     """
 
     preset: str = "auto"
     mapping_file: str = ""
     scale: Literal["rig", "source"] = "rig"
     rig: str = "paper18"
+    drop_reference_pose: bool = True
 
     def __post_init__(self) -> None:
         if self.preset not in ("auto", "topology") and self.preset not in preset_names():
@@ -86,6 +93,9 @@ class MapStage(Stage):
 
     def run(self, inputs: MappingABC[str, Any], config: MapConfig, context: StageContext) -> MappingABC[str, Any]:
         source: Motion = inputs["source"]
+        if config.drop_reference_pose and _starts_with_reference_pose(source):
+            context.warn("map: frame 0 is a reference pose, not part of the take (it jumps to frame 1); dropped")
+            source = _drop_first_frame(source)
         rig = load_rig(config.rig)
         mapping, scores = detect_mapping(source.skeleton, config)
         result = retarget(source, mapping, rig, scale_to_source=config.scale == "source")
@@ -105,3 +115,22 @@ class MapStage(Stage):
             if count > 0.2 * source.num_frames:
                 context.warn(f"map: {bone} was outside its joint limits on {count} of {source.num_frames} frames (clamped)")
         return {"rig": result.motion, "mapping": Report(report)}
+
+
+def _starts_with_reference_pose(motion: Motion) -> bool:
+    """Whether frame 0 jumps to frame 1 by far more than any later frame moves (and by 10 cm)."""
+    if motion.num_frames < 10:
+        return False
+    points = world_positions(motion)
+    points = points - points[:, :1]  # the pose, not where it is
+    steps = np.linalg.norm(np.diff(points, axis=0), axis=-1).max(axis=1)
+    return bool(steps[0] > 0.10 and steps[0] > 8.0 * np.percentile(steps[1:], 99))
+
+
+def _drop_first_frame(motion: Motion) -> Motion:
+    return dataclasses.replace(
+        motion,
+        root_translation_m=motion.root_translation_m[1:],
+        local_rotations_quat_wxyz=motion.local_rotations_quat_wxyz[1:],
+        local_translations_m=None if motion.local_translations_m is None else motion.local_translations_m[1:],
+    )

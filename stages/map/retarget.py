@@ -155,14 +155,14 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         "right_shoulder": spine_up,
     }
 
-    def place(bone: str, sec_src: np.ndarray, sec_rest: np.ndarray) -> None:
+    def place(bone: str, sec_src: np.ndarray, sec_rest: np.ndarray, rest_vector: np.ndarray | None = None) -> None:
         i = index[bone]
         parent = rig.bones[i].parent
         d = direction(bone)
         if d is None:  # nothing to follow: rigid with the parent
             world[:, i] = world[:, index[parent]] if parent else np.eye(3)
             return
-        rest_frame = _frame(rest[bone][1] - rest[bone][0], sec_rest)
+        rest_frame = _frame(rest[bone][1] - rest[bone][0] if rest_vector is None else rest_vector, sec_rest)
         world[:, i] = _frame(d, sec_src) @ rest_frame.T
 
     for bone in _TRUNK:
@@ -191,7 +191,11 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         place(upper, normals[upper], n_rest)
         place(lower, normals[upper], n_rest)
         tip = next(t for t, parent_bone in _TIPS.items() if parent_bone == lower)
-        place(tip, normals[upper], n_rest)
+        # A foot matches the source's rest-pose foot line, not the rig's: the rig's runs to the sole
+        # under the toes, a source's to its toe joint or tip (higher), and matching those would
+        # stand the rig on its heels. Both rest poses stand flat, so this keeps the soles flat.
+        foot_rest = facing.T @ (src_rest[tip][1] - src_rest[tip][0]) if tip.endswith("foot") and tip in src_rest else None
+        place(tip, normals[upper], n_rest, foot_rest)
 
     # Root and legs: the middle of the rig's hip joints on the (scaled) middle of the source's.
     src_hips = 0.5 * (src["left_upper_leg"][0] + src["right_upper_leg"][0])
@@ -201,8 +205,13 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
     for side in ("left", "right"):
         ankles[side] = src[f"{side}_foot"][0] * ratio
     lowest = {side: _sole_height(rig, side, ankles[side], world[:, index[f"{side}_foot"]]) for side in ankles}
+    # The floor: where the soles are on the frames the source's feet are planted (their median),
+    # else the clip's lowest 2 %.
+    dt = float(source.frame_time_s)
+    planted = {side: planted_frames(src[f"{side}_foot"][0], dt) for side in ankles}
+    stance = np.concatenate([lowest[side][planted[side]] for side in ankles])
     floor = np.minimum(lowest["left"], lowest["right"])
-    lift = -float(np.percentile(floor, 2.0))
+    lift = -float(np.median(stance)) if stance.size >= 5 else -float(np.percentile(floor, 2.0))
     root = root + np.array([0.0, lift, 0.0])
     for side in ankles:
         ankles[side] = ankles[side] + np.array([0.0, lift, 0.0])
@@ -259,14 +268,13 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         solved[:, i] = rot.multiply(solved[:, parent], local)
     # Where a clamped joint keeps a planted foot off its mark, the body slides over to put it back
     # (easing in and out over a tenth of a second); a foot still through the floor lifts the body.
-    dt = float(source.frame_time_s)
     shift = np.zeros((frames, 3))
     weight_sum = np.zeros(frames)
     sole = np.full(frames, np.inf)
     for side in ("left", "right"):
         foot = index[f"{side}_foot"]
         ankle = joint_pos[:, foot]
-        weight = _eased(planted_frames(src[f"{side}_foot"][0], dt), max(1, int(round(0.1 / dt))))
+        weight = _eased(planted[side], max(1, int(round(0.1 / dt))))
         miss = ankles[side] - ankle
         shift[:, [0, 2]] += weight[:, None] * miss[:, [0, 2]]
         weight_sum += weight

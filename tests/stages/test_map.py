@@ -53,9 +53,19 @@ def test_a_side_is_a_word_not_a_letter() -> None:
     assert key("LowerBack") == "lowerback" and key("lowerback") == "lowerback" and key("Ribcage") == "ribcage"
 
 
-def _map(motion: Motion, **settings: str) -> tuple[Motion, dict]:  # type: ignore[type-arg]
-    out = MapStage().run({"source": motion}, MapConfig(**settings), StageContext(clip=motion.name, input_path=Path(motion.name), warn=lambda _: None))
+def _map(motion: Motion, warnings: list[str] | None = None, **settings: object) -> tuple[Motion, dict]:  # type: ignore[type-arg]
+    context = StageContext(clip=motion.name, input_path=Path(motion.name), warn=(warnings if warnings is not None else []).append)
+    out = MapStage().run({"source": motion}, MapConfig(**settings), context)  # type: ignore[arg-type]
     return out["rig"], dict(out["mapping"].data)
+
+
+def test_a_reference_pose_first_frame_is_dropped_with_a_warning(corpus: dict[str, Motion]) -> None:
+    warnings: list[str] = []
+    source = corpus["cmu_cgspeed_02_01_walk.bvh"]
+    rig, _ = _map(source, warnings)
+    assert rig.num_frames == source.num_frames - 1 and any("frame 0 is a reference pose" in w for w in warnings)
+    kept, _ = _map(source, drop_reference_pose=False)
+    assert kept.num_frames == source.num_frames
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +81,9 @@ def test_corpus_maps_with_the_right_preset_and_sides(corpus: dict[str, Motion], 
     assert report["mapped"]["left_upper_leg"][0] == left_leg
     assert report["mapped"]["left_upper_arm"][0] == left_arm
     assert report["mapped"]["right_upper_leg"][0] == left_leg.replace("Left", "Right")
-    assert rig.skeleton.names[:3] == ("hip", "hip_to_torso", "torso") and rig.num_frames == corpus[name].num_frames
+    # SOURCES.md: the cgspeed conversions start with a reference T-pose, dropped by the map stage.
+    dropped = 1 if name.startswith("cmu_cgspeed") else 0
+    assert rig.skeleton.names[:3] == ("hip", "hip_to_torso", "torso") and rig.num_frames == corpus[name].num_frames - dropped
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
