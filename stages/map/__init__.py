@@ -93,7 +93,8 @@ class MapStage(Stage):
 
     def run(self, inputs: MappingABC[str, Any], config: MapConfig, context: StageContext) -> MappingABC[str, Any]:
         source: Motion = inputs["source"]
-        if config.drop_reference_pose and _starts_with_reference_pose(source):
+        dropped = config.drop_reference_pose and _starts_with_reference_pose(source)
+        if dropped:
             context.warn("map: frame 0 is a reference pose, not part of the take (it jumps to frame 1); dropped")
             source = _drop_first_frame(source)
         rig = load_rig(config.rig)
@@ -106,6 +107,7 @@ class MapStage(Stage):
             "mapped": {bone: joints for bone, joints in mapping.named(source.skeleton).items() if joints},
             "unmapped": [names[j] for j in mapping.unmapped],
             "clamped_frames": result.clamped_frames,
+            "dropped_first_frame": dropped,
             "scale": round(result.scale, 6),
             **mapping_measures(source, mapping, result.motion, rig),
         }

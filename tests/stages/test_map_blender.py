@@ -1,0 +1,96 @@
+"""Blender as the oracle of the map stage: bone directions measured on Blender's import of each
+source file and of the rig BVH that `mocap run` wrote for it (import -> map -> export)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ..conftest import BVH_DIR, BVH_FILES, run_cli
+
+pytestmark = pytest.mark.bpy
+
+# rig bone -> (start joint's rig bone, end joint's rig bone); None as the end: the bone's tail
+# (its end site), as Blender's BVH importer places it.
+SEGMENTS = {
+    "spine": ("hip", "neck"),
+    "neck": ("neck", None),
+    "left_upper_arm": ("left_upper_arm", "left_lower_arm"),
+    "left_lower_arm": ("left_lower_arm", "left_hand"),
+    "right_upper_arm": ("right_upper_arm", "right_lower_arm"),
+    "right_lower_arm": ("right_lower_arm", "right_hand"),
+    "left_upper_leg": ("left_upper_leg", "left_lower_leg"),
+    "left_lower_leg": ("left_lower_leg", "left_foot"),
+    "right_upper_leg": ("right_upper_leg", "right_lower_leg"),
+    "right_lower_leg": ("right_lower_leg", "right_foot"),
+}
+# Past the rig's joint ranges (145 degrees of hip flexion): clamped by design, see stages/map/README.md.
+BEYOND_THE_RIG = {"mocapbank_sit_stand.bvh"}
+
+
+def blender_points(path: Path, heads: list[str], tails: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """World head positions of ``heads`` and tail positions of ``tails`` per frame, Blender's axes."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(path), target="ARMATURE", global_scale=1.0, frame_start=1, use_fps_scale=False,
+                            update_scene_fps=False, update_scene_duration=True, rotate_mode="NATIVE")
+    (armature,) = [o for o in bpy.context.scene.objects if o.type == "ARMATURE"]
+    start, end = (int(round(v)) for v in armature.animation_data.action.frame_range)
+    world = armature.matrix_world
+    h = np.empty((end - start + 1, len(heads), 3))
+    t = np.empty((end - start + 1, len(tails), 3))
+    for i, frame in enumerate(range(start, end + 1)):
+        bpy.context.scene.frame_set(frame)
+        for j, name in enumerate(heads):
+            h[i, j] = world @ armature.pose.bones[name].head
+        for j, name in enumerate(tails):
+            t[i, j] = world @ armature.pose.bones[name].tail
+    return h, t
+
+
+@pytest.fixture(scope="module")
+def mapped(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("map_blender") / "out"
+    result = run_cli("run", BVH_DIR, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","map","export"]')
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def _directions(path: Path, joint_of: dict[str, str], tail_of: dict[str, str]) -> dict[str, np.ndarray]:
+    heads = sorted(set(joint_of.values()))
+    tails = sorted(set(tail_of.values()))
+    h, t = blender_points(path, heads, tails)
+    out = {}
+    for bone, (a, b) in SEGMENTS.items():
+        start = h[:, heads.index(joint_of[a])]
+        end = t[:, tails.index(tail_of[a])] if b is None else h[:, heads.index(joint_of[b])]
+        out[bone] = end - start
+    return out
+
+
+@pytest.mark.parametrize("path", BVH_FILES, ids=lambda p: p.name)
+def test_blender_sees_the_rig_follow_the_source(path: Path, mapped: Path) -> None:
+    report = json.loads((mapped / path.stem / "report.json").read_text())["mapping"]
+    first = {bone: joints[0] for bone, joints in report["mapped"].items()}
+    source_tail = {"neck": report["mapped"]["neck"][-1]}
+    source = _directions(path, first, source_tail)
+    rig = _directions(mapped / path.stem / f"{path.stem}.bvh", {b: b for b in first}, {"neck": "neck"})
+    skip = 1 if report["dropped_first_frame"] else 0
+    angles = []
+    for bone in SEGMENTS:
+        a, b = source[bone][skip:], rig[bone]
+        assert a.shape == b.shape, bone
+        cos = np.sum(a * b, axis=-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+        angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    every = np.concatenate(angles)
+    mean, p95 = float(every.mean()), float(np.percentile(every, 95))
+    print(f"{path.name}: mean {mean:.2f} deg, p95 {p95:.2f} deg")
+    if path.name in BEYOND_THE_RIG:
+        assert report["clamped_frames"], "a source past the rig's limits must report its clamped frames"
+        assert mean <= 8.0
+    else:
+        assert mean <= 3.0 and p95 <= 8.0, (mean, p95)
