@@ -170,6 +170,16 @@ class Motion:
                 f"motion {self.name!r}: joint {names[j]!r} frame {f}: {what} is not finite {array[f, j].tolist()}"
             )
 
+    def frames(self, start: int = 0, stop: int | None = None) -> "Motion":
+        """The clip cut to frames ``start..stop-1`` (Python slice rules)."""
+        cut = slice(start, stop)
+        return dataclasses.replace(
+            self,
+            root_translation_m=self.root_translation_m[cut],
+            local_rotations_quat_wxyz=self.local_rotations_quat_wxyz[cut],
+            local_translations_m=None if self.local_translations_m is None else self.local_translations_m[cut],
+        )
+
     @property
     def num_frames(self) -> int:
         return int(self.local_rotations_quat_wxyz.shape[0])

@@ -24,7 +24,8 @@ class ExportConfig:
     Attributes:
         formats: writer names (``mocap plugins`` lists them).
         skeleton: "rig" (the 18-bone rig motion, when a ``map`` stage made one) or "source" (the
-            input's own skeleton). Without ``map`` in the pipeline both mean the imported skeleton.
+            input's own skeleton: a rig motion, such as the physics result, is mapped back onto
+            it). Without ``map`` in the pipeline both mean the imported skeleton.
         units: "source" (the unit the input was read in; meters for the rig) or a unit name.
         up_axis: "source", "y" or "z".
     """
@@ -51,13 +52,15 @@ class ExportStage(Stage):
 
     name = "export"
     version = "1"
-    consumes = ("rig", "source")
+    consumes = ("rig", "source", "mapping")
     produces = ("files",)
     Config = ExportConfig
 
     def inputs_for(self, config: ExportConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
         if config.skeleton == "rig" and "rig" in available:
             return ("rig",)
+        if config.skeleton == "source" and "rig" in available and "mapping" in available:
+            return ("rig", "source", "mapping")
         return ("source",)
 
     def fingerprint(self, config: ExportConfig, context: StageContext) -> Mapping[str, str]:
@@ -65,7 +68,10 @@ class ExportStage(Stage):
         return {"writers": writers, "clip": context.clip}
 
     def run(self, inputs: Mapping[str, Any], config: ExportConfig, context: StageContext) -> Mapping[str, Any]:
-        motion = inputs["rig"] if "rig" in inputs else inputs["source"]
+        if "mapping" in inputs:
+            motion = _back_onto_source(inputs["rig"], inputs["source"], inputs["mapping"].data)
+        else:
+            motion = inputs["rig"] if "rig" in inputs else inputs["source"]
         options = WriteOptions(units=config.units, up_axis=config.up_axis)
         files: dict[str, bytes] = {}
         with tempfile.TemporaryDirectory(prefix="mocap-export-") as tmp:
@@ -75,3 +81,14 @@ class ExportStage(Stage):
                 for written in write(motion, target, options, context.warn):
                     files[written.name] = written.read_bytes()
         return {"files": FileSet(files)}
+
+
+def _back_onto_source(rig_motion: Any, source: Any, report: Mapping[str, Any]) -> Any:
+    """The rig motion put back onto the source skeleton, frames aligned as the map stage left them."""
+    from mocap.pipeline.rig import load_rig
+    from mocap.stages.map import mapping_from_report, to_source
+
+    if report.get("dropped_first_frame"):
+        source = source.frames(1)
+    mapping = mapping_from_report(report, source.skeleton)
+    return to_source(rig_motion, source, mapping, load_rig(report.get("rig", "paper18")), scale_to_source=report.get("scale_mode") == "source")

@@ -9,7 +9,6 @@ and the ``mapping`` report.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping as MappingABC
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,18 +18,21 @@ import numpy as np
 
 from mocap.pipeline.artifacts import Report
 from mocap.pipeline.kinematics import world_positions
-from mocap.pipeline.errors import ConfigError
+from mocap.pipeline.conventions import RIG_BONES
+from mocap.pipeline.errors import ConfigError, MocapError, StageError
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import load_rig
 from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
 
 from .mapping import Mapping, best_preset, load_preset, mapping_toml, preset_names, resolve
+from .back import to_source
+from .mapping import finish
 from .measures import mapping_measures
 from .retarget import retarget
 from .topology import map_by_topology
 
-__all__ = ["MapConfig", "MapStage", "Mapping", "detect_mapping", "mapping_toml", "preset_names"]
+__all__ = ["MapConfig", "MapStage", "Mapping", "detect_mapping", "mapping_from_report", "mapping_toml", "preset_names", "to_source"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -96,7 +98,7 @@ class MapStage(Stage):
         dropped = config.drop_reference_pose and _starts_with_reference_pose(source)
         if dropped:
             context.warn("map: frame 0 is a reference pose, not part of the take (it jumps to frame 1); dropped")
-            source = _drop_first_frame(source)
+            source = source.frames(1)
         rig = load_rig(config.rig)
         mapping, scores = detect_mapping(source.skeleton, config)
         result = retarget(source, mapping, rig, scale_to_source=config.scale == "source")
@@ -108,6 +110,8 @@ class MapStage(Stage):
             "unmapped": [names[j] for j in mapping.unmapped],
             "clamped_frames": result.clamped_frames,
             "dropped_first_frame": dropped,
+            "rig": config.rig,
+            "scale_mode": config.scale,
             "scale": round(result.scale, 6),
             **mapping_measures(source, mapping, result.motion, rig),
         }
@@ -129,10 +133,10 @@ def _starts_with_reference_pose(motion: Motion) -> bool:
     return bool(steps[0] > 0.10 and steps[0] > 8.0 * np.percentile(steps[1:], 99))
 
 
-def _drop_first_frame(motion: Motion) -> Motion:
-    return dataclasses.replace(
-        motion,
-        root_translation_m=motion.root_translation_m[1:],
-        local_rotations_quat_wxyz=motion.local_rotations_quat_wxyz[1:],
-        local_translations_m=None if motion.local_translations_m is None else motion.local_translations_m[1:],
-    )
+def mapping_from_report(report: MappingABC[str, Any], skeleton: Skeleton) -> Mapping:
+    """The :class:`Mapping` a map stage's report describes, on the source skeleton."""
+    try:
+        chains = {bone: tuple(skeleton.index(n) for n in report["mapped"].get(bone, [])) for bone in RIG_BONES}
+    except (KeyError, MocapError) as exc:
+        raise StageError(f"export: the mapping report does not fit the source skeleton ({exc})") from None
+    return finish(str(report["preset"]), float(report["confidence"]), chains, skeleton)

@@ -45,9 +45,20 @@ _TRUNK = ("hip", "hip_to_torso", "torso", "neck", "left_shoulder", "right_should
 
 @dataclass(frozen=True)
 class Retargeted:
+    """A retargeted clip.
+
+    Attributes:
+        motion: the clip on the rig.
+        clamped_frames: rig bone -> frames on which a joint limit clamped it.
+        scale: rig size / source size (leg lengths).
+        aim_world_quat_wxyz: ``(F, B, 4)`` the rig bones' world rotations before projection onto
+            the rig's joints and limits (the exact mirror of the source's bone directions).
+    """
+
     motion: Motion
     clamped_frames: dict[str, int]
     scale: float
+    aim_world_quat_wxyz: np.ndarray
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -290,7 +301,7 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         local_rotations_quat_wxyz=rot.normalize(projected),
         source=source.source.on_new_skeleton(mapped_from=source.skeleton.names[0]),
     )
-    return Retargeted(motion=motion, clamped_frames=clamped, scale=ratio)
+    return Retargeted(motion=motion, clamped_frames=clamped, scale=ratio, aim_world_quat_wxyz=world_q)
 
 
 def _compose(angles: np.ndarray, axes: np.ndarray) -> np.ndarray:

@@ -202,3 +202,44 @@ def test_inspect_names_the_preset_and_saves_an_editable_mapping(tmp_path: Path) 
     source = read_bvh(BVH_DIR / "cmu_3dsmax_131_01_walk.bvh")[0]
     _, report = _map(source, mapping_file=str(saved))
     assert report["preset"] == "file:mine.toml" and report["mapped"]["left_upper_leg"] == ["LeftKnee"]
+
+
+@pytest.fixture(scope="module")
+def round_trip(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("round_trip") / "out"
+    result = run_cli(
+        "run", BVH_DIR, "-o", out, "--no-cache",
+        "--set", 'pipeline.stages=["import","map","export"]', "--set", "stages.export.skeleton=source",
+    )
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_source_to_rig_to_source_keeps_the_bone_directions(round_trip: Path, name: str) -> None:
+    from mocap.pipeline.kinematics import world_positions
+
+    original = read_bvh(BVH_DIR / name)[0]
+    stem = Path(name).stem
+    back = read_bvh(round_trip / stem / f"{stem}.bvh")[0]
+    report = json.loads((round_trip / stem / "report.json").read_text())["mapping"]
+    assert back.skeleton.names == original.skeleton.names
+    a = world_positions(original)[1 if report["dropped_first_frame"] else 0 :]
+    b = world_positions(back)
+    assert a.shape == b.shape
+    skeleton = original.skeleton
+    feet = {skeleton.index(report["mapped"][f"{side}_foot"][0]) for side in ("left", "right")}
+    means = []
+    for j in range(1, skeleton.num_joints):
+        parent = skeleton.parents[j]
+        da, db = a[:, j] - a[:, parent], b[:, j] - b[:, parent]
+        if np.linalg.norm(da, axis=-1).min() < 1e-3:  # a joint on top of its parent has no direction
+            continue
+        cos = np.sum(da * db, axis=-1) / (np.linalg.norm(da, axis=-1) * np.linalg.norm(db, axis=-1))
+        mean = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+        means.append(mean)
+        beyond = name == "mocapbank_sit_stand.bvh" and skeleton.names[parent] in ("LeftHip", "RightHip", "LeftKnee", "RightKnee")
+        if parent not in feet and not beyond:  # the rig's ankle has no yaw: a toe follows the rig's foot (README)
+            assert mean <= 5.0, (skeleton.names[parent], skeleton.names[j], mean)
+    assert float(np.mean(means)) <= 2.0  # mocapbank's legs, past the rig's hip flexion, included
+    np.testing.assert_allclose(b[:, 0], a[:, 0], atol=1e-4)  # the root comes back where it was
