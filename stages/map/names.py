@@ -1,11 +1,12 @@
 """Bone-name normalisation: the many spellings of one joint reduced to one key.
 
 ``key("mixamorig:LeftUpLeg") == key("LeftUpLeg") == "L:upleg"``; ``key("thigh_l") == "L:thigh"``;
-``key("DEF-upper_arm.L") == "L:upperarm"``; ``key("Character1_Spine") == "spine"``.
+``key("DEF-upper_arm.L") == "L:upperarm"``; ``key("Character1_Spine") == "spine"``;
+``key("左ひじ") == "L:ひじ"`` (MMD).
 
 Rules, in order: drop everything up to the last ``:`` or ``|`` (namespaces, paths); drop a known
 rig prefix (``Character1_``, ``mixamorig``, ``Bip01``, ``DEF-``, ``ORG-``, ``MCH-``, ``b_``, ``J_Bip_``);
-find the side (``Left``/``Right`` or ``L``/``R`` at either end, as a word of its own or as a
+find the side (``左``/``右`` anywhere, ``Left``/``Right`` or ``L``/``R`` at either end, as a word of its own or as a
 CamelCase initial such as ``LHipJoint`` or Daz's ``lShldrBend``; ``.L``, ``_l``, ``-L``); lower-case and
 drop separators. The side is a word, never a letter inside one: ``LowerBack`` has no side.
 """
@@ -21,6 +22,9 @@ _SEPARATORS = re.compile(r"[\s_.\-]+")
 
 
 def _split_side(name: str) -> tuple[str | None, str]:
+    for mark, side in (("左", "L"), ("右", "R")):  # Japanese (MMD) and Chinese rigs
+        if mark in name:
+            return side, name.replace(mark, "", 1)
     lowered = name.lower()
     for word, side in (("left", "L"), ("right", "R")):
         if lowered.startswith(word):

@@ -243,3 +243,39 @@ def test_source_to_rig_to_source_keeps_the_bone_directions(round_trip: Path, nam
             assert mean <= 5.0, (skeleton.names[parent], skeleton.names[j], mean)
     assert float(np.mean(means)) <= 2.0  # mocapbank's legs, past the rig's hip flexion, included
     np.testing.assert_allclose(b[:, 0], a[:, 0], atol=1e-4)  # the root comes back where it was
+
+
+def _renamed(skeleton: Skeleton, names: dict[str, str]) -> Skeleton:
+    return Skeleton(
+        names=tuple(names.get(n, f"extra{i}") for i, n in enumerate(skeleton.names)),
+        parents=skeleton.parents,
+        offsets_m=skeleton.offsets_m,
+        end_site_parents=skeleton.end_site_parents,
+        end_site_offsets_m=skeleton.end_site_offsets_m,
+    )
+
+
+BIOVISION_TO_MMD = {
+    "Hips": "下半身", "Ab": "上半身", "Chest": "上半身2", "Neck": "首", "Head": "頭",
+    **{f"{en}{part}": f"{jp}{mmd}" for en, jp in (("Left", "左"), ("Right", "右"))
+       for part, mmd in (("Collar", "肩"), ("Shoulder", "腕"), ("Elbow", "ひじ"), ("Wrist", "手首"), ("Hip", "足"), ("Knee", "ひざ"), ("Ankle", "足首"), ("Toes", "つま先"))},
+}
+
+
+def test_japanese_bone_names_map_with_their_preset(corpus: dict[str, Motion]) -> None:
+    skeleton = corpus["Boxing_Toes.bvh"].skeleton
+    mapping, _ = detect_mapping(_renamed(skeleton, BIOVISION_TO_MMD))
+    assert mapping.preset == "mmd"
+    named, _ = detect_mapping(skeleton)
+    assert all(mapping.start(b) == named.start(b) for b in ESSENTIAL)
+
+
+def test_topology_takes_sides_from_the_shape_not_the_names(corpus: dict[str, Motion]) -> None:
+    # Unknown names that say the opposite side: the chains on the character's left (+X, it faces
+    # +Z) must still become the rig's left.
+    skeleton = corpus["cmu_cgspeed_02_01_walk.bvh"].skeleton
+    lying = {n: ("R_" if n.startswith("Left") else "L_" if n.startswith("Right") else "") + f"bone{i}" for i, n in enumerate(skeleton.names)}
+    mapping, _ = detect_mapping(_renamed(skeleton, lying))
+    assert mapping.preset == "topology"
+    assert skeleton.names[mapping.start("left_upper_leg")] == "LeftUpLeg"
+    assert skeleton.names[mapping.start("left_upper_arm")] == "LeftArm"
