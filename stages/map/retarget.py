@@ -38,6 +38,9 @@ _LIMBS = (
     ("right_upper_leg", "right_lower_leg"),
 )
 _TIPS = {"left_hand": "left_lower_arm", "right_hand": "right_lower_arm", "left_foot": "left_lower_leg", "right_foot": "right_lower_leg"}
+#: How high a travelling foot's sole stays above the floor (m).
+SWING_CLEARANCE_M = 0.02
+
 #: Bones that take over, about shared axes, what their child cannot do within its limits.
 _SHARES = {"left_shoulder": "left_upper_arm", "right_shoulder": "right_upper_arm", "hip_to_torso": "torso"}
 _TRUNK = ("hip", "hip_to_torso", "torso", "neck", "left_shoulder", "right_shoulder")
@@ -226,8 +229,13 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
     root = root + np.array([0.0, lift, 0.0])
     for side in ankles:
         ankles[side] = ankles[side] + np.array([0.0, lift, 0.0])
-        below = np.minimum(0.0, lowest[side] + lift)
-        ankles[side][:, 1] -= below  # raise a foot that would still go through the floor
+        # A foot moving over the floor clears it (SWING_CLEARANCE_M at a walking foot's speed):
+        # a foot that skims the floor while it travels is a sliding foot in physics, and the
+        # friction that stops it stops the body. A foot still through the floor is raised too.
+        clearance = SWING_CLEARANCE_M * np.clip((_speed(ankles[side], dt) - 0.3) / 0.5, 0.0, 1.0)
+        clearance = np.convolve(np.pad(clearance, 3, mode="edge"), np.ones(7) / 7.0, mode="valid")
+        below = np.minimum(0.0, lowest[side] + lift - clearance)
+        ankles[side][:, 1] -= below
     for side in ("left", "right"):
         upper, lower = f"{side}_upper_leg", f"{side}_lower_leg"
         hip_joint = root + np.einsum("fij,j->fi", world[:, index["hip"]], offsets[index[upper]])
@@ -345,6 +353,15 @@ def planted_frames(ankle: np.ndarray, frame_time_s: float) -> np.ndarray:
         speed[0] = step[0]
     low = np.percentile(ankle[:, 1], 5.0)
     return (speed < 0.15) & (ankle[:, 1] < low + 0.04)
+
+
+def _speed(points: np.ndarray, frame_time_s: float) -> np.ndarray:
+    """Horizontal speed ``(F,)`` (m/s) of points ``(F, 3)``."""
+    out = np.zeros(len(points))
+    if len(points) > 1:
+        step = np.linalg.norm(np.diff(points[:, [0, 2]], axis=0), axis=1) / frame_time_s
+        out[1:], out[0] = step, step[0]
+    return out
 
 
 def _eased(mask: np.ndarray, frames: int) -> np.ndarray:
