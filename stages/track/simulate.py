@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from mocap.pipeline.errors import StageError
+
 from .body import Character, set_assist, set_gains
 from .reference import Reference
 
@@ -109,6 +111,35 @@ def simulate(
     progress: Callable[[int, int], None] = lambda done, total: None,
 ) -> Result:
     """Run the loop over the whole reference and record it."""
+    previous_handler = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda message: None)  # instability is reported as a StageError, not MUJOCO_LOG.TXT
+    try:
+        return _simulate(
+            character, reference, nstep=nstep, segments=segments, pushes=pushes, assist=assist, levels=levels,
+            kp_scale=kp_scale, kd_scale=kd_scale, balance=balance, falls=falls, fall_style=fall_style,
+            fall_blend_s=fall_blend_s, progress=progress,
+        )
+    finally:
+        mujoco.set_mju_user_warning(previous_handler)
+
+
+def _simulate(
+    character: Character,
+    reference: Reference,
+    *,
+    nstep: int,
+    segments: dict[str, tuple[str, ...]],
+    pushes: Sequence[Push],
+    assist: Assist,
+    levels: Levels,
+    kp_scale: float,
+    kd_scale: float,
+    balance: Callable[..., str | None] | None,
+    falls: dict[str, np.ndarray] | None,
+    fall_style: str,
+    fall_blend_s: float,
+    progress: Callable[[int, int], None],
+) -> Result:
     model = character.model
     data = mujoco.MjData(model)
     kp = character.kp * kp_scale
@@ -164,6 +195,7 @@ def simulate(
     err = np.zeros(3)
     torque = np.zeros(3)
     xfrc = data.xfrc_applied
+    bad_qacc = data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
     for tick in range(ticks):
         t = tick * dt
         xfrc[:] = 0.0
@@ -249,6 +281,11 @@ def simulate(
             target = fall_pose[min(since, fall_pose.shape[0] - 1)]
             data.ctrl[:nhinge] = fall_from * (1.0 - h) + target * h
         mujoco.mj_step(model, data, nstep=nstep)
+        if bad_qacc.number:  # MuJoCo reset the state: say so instead of tracking garbage
+            raise StageError(
+                f"track: the simulation went unstable at t={t:.3f} s (MuJoCo: NaN or huge accelerations, "
+                f"DOF {int(bad_qacc.lastinfo)}); lower stages.track.kp_scale or stages.track.timestep"
+            )
         if level < 3 and max_force > 0:
             fx, fy, fz = data.actuator_force[nhinge:].tolist()
             norm = math.sqrt(fx * fx + fy * fy + fz * fz)

@@ -220,3 +220,12 @@ def test_random_pushes_repeat_with_their_seed(walk) -> None:  # type: ignore[no-
         impulse = np.linalg.norm(push["force"]) * push["duration"]
         assert 10.0 <= impulse <= 30.0 and push["force"][1] == 0.0
     assert sum(level["level"] == 2 for level in first["levels"]) >= 3  # each push is felt
+
+
+def test_an_unstable_simulation_is_an_error_not_a_log_file(walk, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    from mocap.pipeline import StageError
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(StageError, match=r"track: the simulation went unstable at t=0\.\d+ s .*lower stages\.track\.kp_scale"):
+        run_track(walk, kp_scale=100.0, kd_scale=0.001)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
