@@ -198,8 +198,13 @@ class TrackStage(Stage):
         character = build_character(rig, timestep_s=timestep)
         reference = build_reference(motion, character, config.control_rate)
         falls = {d: _fall_reference(d, character, config.control_rate) for d in FALL_DIRECTIONS}
-        monitor = BalanceMonitor(character, reference, max_force_n=config.root_assist * character.total_mass_kg * 9.81)
         perturbations = [*config.perturbations, *_random_perturbations(config, motion)]
+        monitor = BalanceMonitor(
+            character,
+            reference,
+            max_force_n=config.root_assist * character.total_mass_kg * 9.81,
+            pushed=tuple((p.time, p.time + p.duration) for p in perturbations),
+        )
         started = time.perf_counter()
         result = simulate(
             character,

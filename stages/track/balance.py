@@ -4,7 +4,10 @@ Signals, checked every control tick:
 
 - the root assist saturated (its force at the cap) for ``saturation_s``, and either the centre of
   mass left the support polygon (the feet's ground contacts, grown by ``support_margin_m``) or the
-  pelvis is already ``assist_drift_m`` away from the reference root;
+  pelvis is already ``assist_drift_m`` away from the reference root; this one only while a
+  perturbation acts and for ``after_push_s`` after it (``pushed``): unpushed, a saturated assist
+  means the body is behind its reference (a landing off the mark, a foot that slid), which the
+  assist pulls back, not a fall; a body that really goes down trips the next two signals;
 - the pelvis is ``root_error_m`` away from the reference root (position deviation);
 - the trunk tilts ``tilt_deg`` more than the reference's (pose deviation).
 
@@ -45,6 +48,8 @@ class BalanceMonitor:
     assist_drift_m: float = 0.12
     root_error_m: float = 0.3
     tilt_deg: float = 40.0
+    pushed: tuple[tuple[float, float], ...] = ()  # (start, end) of each perturbation, seconds
+    after_push_s: float = 1.5
     _saturated_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -90,9 +95,11 @@ class BalanceMonitor:
         saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(force.tolist(), limits.tolist()))
         self._saturated_s = self._saturated_s + dt if saturated else 0.0
         tilt_excess = _tilt(data.qpos[3:7]) - self._reference_tilt[tick]
+        t = tick * dt
+        armed = any(start <= t <= end + self.after_push_s for start, end in self.pushed)
         lost = (
             root_error > self.root_error_m
             or tilt_excess > self.tilt_deg
-            or (self._saturated_s >= self.saturation_s and (root_error > self.assist_drift_m or self._com_outside_support(data)))
+            or (armed and self._saturated_s >= self.saturation_s and (root_error > self.assist_drift_m or self._com_outside_support(data)))
         )
         return self.direction(data, tick) if lost else None
