@@ -229,3 +229,19 @@ def test_an_unstable_simulation_is_an_error_not_a_log_file(walk, tmp_path: Path,
     with pytest.raises(StageError, match=r"track: the simulation went unstable at t=0\.\d+ s .*lower stages\.track\.kp_scale"):
         run_track(walk, kp_scale=100.0, kd_scale=0.001)
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+@pytest.mark.parametrize("name", ["cmu_cgspeed_02_01_walk.bvh", "cmu_cgspeed_09_03_run.bvh", "bvhtoolbox_walk01.bvh"])
+def test_mapped_real_mocap_tracks_without_falling(name: str) -> None:
+    from mocap.stages.map import MapConfig, MapStage
+
+    from ..conftest import BVH_DIR
+
+    source = read_bvh(BVH_DIR / name)[0]
+    context = StageContext(clip=name, input_path=BVH_DIR / name, warn=lambda _: None)
+    rig = MapStage().run({"source": source}, MapConfig(), context)["rig"]
+    simulated, report, _ = run_track(rig)
+    assert report["fall"] is None, report["fall"]
+    assert [level["level"] for level in report["levels"]] == [1]
+    assert report["hip_height_ratio_min"] >= 0.7
+    assert report["first_ground_contact"] == {}  # only the feet touched the ground
