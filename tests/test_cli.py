@@ -26,7 +26,8 @@ def test_demo_runs_the_default_pipeline_and_says_where(tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["succeeded"] == 1 and summary["failed"] == 0
     report = json.loads((out / "walk" / "report.json").read_text())
-    assert [s["name"] for s in report["stages"]] == ["import", "export"] and report["motion"]["fps"] == 50.0
+    assert [s["name"] for s in report["stages"]] == ["import", "map", "track", "export"] and report["motion"]["fps"] == 50.0
+    assert report["mapping"]["preset"] == "rig18" and report["tracking"]["fall"] is None
 
 
 def test_run_output_is_plain_when_not_a_terminal(tmp_path: Path) -> None:

@@ -85,7 +85,8 @@ def build_reference(motion: Motion, character: Character, control_rate_hz: float
         quat = rot.normalize(a * (1 - u) + b * u)
     else:
         q, pos, quat = angles[index], root_pos[index], root_quat[index]
-    clamped = np.sum((q < character.lower) | (q > character.upper), axis=0)
+    slack = 1e-6  # a reference already clamped (by the map stage) sits on its limits up to rounding
+    clamped = np.sum((q < character.lower - slack) | (q > character.upper + slack), axis=0)
     q = np.clip(q, character.lower, character.upper)
     qdot = np.zeros_like(q)
     qdot[1:] = (q[1:] - q[:-1]) / dt

@@ -45,7 +45,7 @@ def blender_positions(path: Path, names: tuple[str, ...]) -> np.ndarray:
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("blender") / "out"
-    result = run_cli("run", BVH_DIR, "-o", out, "--no-cache")
+    result = run_cli("run", BVH_DIR, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","export"]')
     assert result.returncode == 0, result.stderr
     return out
 

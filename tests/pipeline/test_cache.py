@@ -27,13 +27,14 @@ def test_second_run_loads_every_stage_and_writes_identical_outputs(tmp_path: Pat
     first = run_cli("run", *FILES, "-o", out, "--cache-dir", cache_dir)
     assert first.returncode == 0, first.stderr
     one = json.loads((out / "summary.json").read_text())
-    assert one["stage_runs"] == {"cached": 0, "computed": 4}
+    assert one["stage_runs"] == {"cached": 0, "computed": 8}  # import, map, track, export, two clips
     written = {p: p.read_bytes() for p in out.glob("*/*.bvh")}
     second = run_cli("run", *FILES, "-o", out, "--cache-dir", cache_dir)
     assert second.returncode == 0
     two = json.loads((out / "summary.json").read_text())
-    assert two["stage_runs"] == {"cached": 4, "computed": 0}
-    assert stage_flags(two) == {"cmu_cgspeed_09_03_run": ["import", "export"], "bvhtoolbox_walk01": ["import", "export"]}
+    assert two["stage_runs"] == {"cached": 8, "computed": 0}
+    every = ["import", "map", "track", "export"]
+    assert stage_flags(two) == {"cmu_cgspeed_09_03_run": every, "bvhtoolbox_walk01": every}
     assert {p: p.read_bytes() for p in out.glob("*/*.bvh")} == written
 
 
@@ -43,8 +44,9 @@ def test_changing_an_export_option_reruns_only_export(tmp_path: Path, cache_dir:
     result = run_cli("run", *FILES, "-o", out, "--cache-dir", cache_dir, "--set", "stages.export.units=m")
     assert result.returncode == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert stage_flags(summary) == {"cmu_cgspeed_09_03_run": ["import"], "bvhtoolbox_walk01": ["import"]}
-    assert "OFFSET 0 1.03511 0" in (out / "bvhtoolbox_walk01" / "bvhtoolbox_walk01.bvh").read_text()
+    before_export = ["import", "map", "track"]
+    assert stage_flags(summary) == {"cmu_cgspeed_09_03_run": before_export, "bvhtoolbox_walk01": before_export}
+    assert "OFFSET 0 1.049637 0" in (out / "bvhtoolbox_walk01" / "bvhtoolbox_walk01.bvh").read_text()  # the rig's hips, in m
 
 
 def test_damaged_entry_is_a_miss_and_is_rebuilt(tmp_path: Path, cache_dir: Path) -> None:
@@ -53,17 +55,17 @@ def test_damaged_entry_is_a_miss_and_is_rebuilt(tmp_path: Path, cache_dir: Path)
     inputs = collect_inputs([FILES[0]])
     run_batch(inputs, settings, cache, tmp_path / "a")
     entries = sorted(cache_dir.glob("*/*.mcb"))
-    assert len(entries) == 2
+    assert len(entries) == 4
     for entry in entries:  # cut every entry in half
         data = entry.read_bytes()
         entry.write_bytes(data[: len(data) // 2])
     batch = run_batch(inputs, settings, Cache(cache_dir), tmp_path / "b")
     assert batch.clips[0].status == "ok"
-    assert [s.cached for s in batch.clips[0].stages] == [False, False]
+    assert [s.cached for s in batch.clips[0].stages] == [False] * 4
     assert (tmp_path / "b" / "cmu_cgspeed_09_03_run" / "cmu_cgspeed_09_03_run.bvh").read_bytes() == \
         (tmp_path / "a" / "cmu_cgspeed_09_03_run" / "cmu_cgspeed_09_03_run.bvh").read_bytes()
     again = run_batch(inputs, settings, Cache(cache_dir), tmp_path / "c")
-    assert [s.cached for s in again.clips[0].stages] == [True, True]
+    assert [s.cached for s in again.clips[0].stages] == [True] * 4
 
 
 def test_no_temporary_files_are_left_behind(tmp_path: Path, cache_dir: Path) -> None:
@@ -75,7 +77,7 @@ def test_no_temporary_files_are_left_behind(tmp_path: Path, cache_dir: Path) -> 
 def test_cache_info_clear_and_gc(tmp_path: Path, cache_dir: Path) -> None:
     assert run_cli("run", *FILES, "-o", tmp_path / "out", "--cache-dir", cache_dir).returncode == 0
     info = run_cli("cache", "info", "--cache-dir", cache_dir)
-    assert info.returncode == 0 and "4 entries" in info.stdout
+    assert info.returncode == 0 and "8 entries" in info.stdout
     entries = sorted(cache_dir.glob("*/*.mcb"), key=lambda p: p.stat().st_size)
     for i, entry in enumerate(entries):  # make them old, the largest the least recently used
         os.utime(entry, (1000.0 + i, 1000.0 + (len(entries) - i)))
@@ -85,7 +87,7 @@ def test_cache_info_clear_and_gc(tmp_path: Path, cache_dir: Path) -> None:
     assert gc.returncode == 0 and "removed 1 entries" in gc.stdout
     assert not entries[-1].exists() and all(p.exists() for p in entries[:-1])
     cleared = run_cli("cache", "clear", "--cache-dir", cache_dir)
-    assert "removed 3 entries" in cleared.stdout and list(cache_dir.glob("*/*.mcb")) == []
+    assert "removed 7 entries" in cleared.stdout and list(cache_dir.glob("*/*.mcb")) == []
     bad = run_cli("cache", "gc", "--max-size", "lots", "--cache-dir", cache_dir)
     assert bad.returncode == 2 and "expected a size such as 500M" in bad.stderr
 

@@ -12,9 +12,9 @@ from mocap.pipeline.config import load_settings, parse_override
 from ..conftest import BVH_DIR, run_cli
 
 
-def test_defaults_run_import_then_export() -> None:
+def test_defaults_run_the_whole_method() -> None:
     settings = load_settings()
-    assert settings.pipeline.stages == ("import", "export")
+    assert settings.pipeline.stages == ("import", "map", "track", "export")
     assert settings.config_of("export").formats == ("bvh",)
     assert settings.config_of("export").skeleton == "rig"
 

@@ -115,7 +115,7 @@ def test_pipeline_runs_the_plugin_stage_and_writer(plugin_site: Path, tmp_path: 
     rows = (clip / "cmu_cgspeed_09_03_run.csv").read_text().splitlines()
     assert len(rows) == 129
     plain = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "plain", "--no-cache",
-                    "--set", 'stages.export.formats=["bvh"]')
+                    "--set", 'stages.export.formats=["bvh"]', "--set", 'pipeline.stages=["import","export"]')
     assert plain.returncode == 0
     from mocap.converters.bvh import read_bvh
 
