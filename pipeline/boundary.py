@@ -24,6 +24,7 @@ from .rotations import FloatArray
 __all__ = [
     "rest_points",
     "resolve_units",
+    "detect_unit",
     "detect_up_axis",
     "unit_for_writing",
     "Z_UP_TO_Y_UP",
@@ -36,7 +37,7 @@ Z_UP_TO_Y_UP = rot.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.array(-math.pi 
 # A humanoid's rest height in meters is taken to lie in this range when detecting units.
 _PLAUSIBLE_HEIGHT_M = (0.9, 2.4)
 # The order in which units are tried: the first whose height is plausible wins.
-_DETECTION_ORDER = ("m", "cm", "cmu", "inch", "mm")
+_DETECTION_ORDER = ("m", "cm", "cmu", "inch", "mm", "cmu_cm")
 
 
 def rest_points(
@@ -99,7 +100,11 @@ def resolve_units(
             )
         return declared, METERS_PER_UNIT[declared]
     points = rest_points(offsets, parents, site_parents, site_offsets)
-    height = _extent(points, 1 if up_axis == "y" else 2)
+    return detect_unit(_extent(points, 1 if up_axis == "y" else 2), path, warn)
+
+
+def detect_unit(height: float, path: Path, warn: Warn) -> tuple[str, float]:
+    """``(unit name, meters per unit)`` that makes a humanoid of ``height`` file units plausible."""
     if height <= 0:
         warn(f"{path.name}: the rest pose has no height; assuming meters (set stages.import.units)")
         return "m", 1.0

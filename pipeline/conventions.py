@@ -109,4 +109,6 @@ METERS_PER_UNIT: dict[str, float] = {
     "ft": 0.3048,
     # CMU's motion-capture unit: the cgspeed conversions scale by this to get meters.
     "cmu": 0.056444,
+    # CMU units x 100: the CMU FBX conversions (they declare centimetres).
+    "cmu_cm": 0.00056444,
 }

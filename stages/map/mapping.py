@@ -74,6 +74,7 @@ class Preset:
     description: str
     bones: dict[str, tuple[str, ...]]  # rig bone -> normalised keys, both sides
     pass_through: tuple[str, ...]
+    signature: tuple[str, ...] = ()  # raw-name prefixes only this convention uses
 
 
 def _mirror(k: str) -> str:
@@ -99,7 +100,11 @@ def _parse(data: dict[str, Any], where: str) -> Preset:
     if not isinstance(passing, list):
         raise ConfigError(f"{where}: pass_through: expected a list of joint names, got {passing!r}")
     keys = tuple(key(n) for n in passing)
+    signature = data.get("signature", [])
+    if not isinstance(signature, list) or not all(isinstance(x, str) and x for x in signature):
+        raise ConfigError(f"{where}: signature: expected a list of name prefixes, got {signature!r}")
     return Preset(
+        signature=tuple(signature),
         name=str(data.get("name", Path(where).stem)),
         description=str(data.get("description", "")),
         bones=bones,
@@ -132,11 +137,14 @@ def load_preset(name_or_path: str | Path) -> Preset:
     return _parse(data, where)
 
 
-def _score(preset: Preset, keys: dict[str, int]) -> tuple[float, int, float]:
-    """Coverage of the essential bones, names found, and the share of the preset's names found."""
+def _score(preset: Preset, keys: dict[str, int], names: tuple[str, ...] = ()) -> tuple[float, int, float]:
+    """Coverage of the essential bones, names found (the convention's own prefix counts for
+    three), and the share of the preset's names found."""
     covered = sum(1 for b in ESSENTIAL if any(k in keys for k in preset.bones.get(b, ())))
     listed = [k for names in preset.bones.values() for k in names]
     found = sum(1 for k in listed if k in keys)
+    if preset.signature and any(n.startswith(preset.signature) for n in names):
+        found += 3
     return covered / len(ESSENTIAL), found, found / max(1, len(listed))
 
 
@@ -146,7 +154,7 @@ def best_preset(skeleton: Skeleton) -> tuple[Preset | None, float, dict[str, flo
     scored = []
     for name in preset_names():
         preset = load_preset(name)
-        scored.append((_score(preset, keys), name, preset))
+        scored.append((_score(preset, keys, skeleton.names), name, preset))
     scored.sort(key=lambda s: s[0], reverse=True)
     table = {name: round(score[0], 3) for score, name, _ in scored}
     (coverage, _, _), _, top = scored[0]
@@ -184,7 +192,7 @@ def resolve(preset: Preset, skeleton: Skeleton) -> Mapping:
     missing = [b for b in ESSENTIAL if not chains[b]]
     if missing:
         raise ConfigError(f"mapping {preset.name!r}: no source joint found for {missing}")
-    coverage, _, precision = _score(preset, keys)
+    coverage, _, precision = _score(preset, keys, skeleton.names)
     return finish(preset.name, coverage * (0.5 + 0.5 * precision), chains, skeleton, passing={keys[k] for k in preset.pass_through if k in keys})
 
 

@@ -1,0 +1,313 @@
+"""FBX reader on ``ufbx`` (PyPI): the skeleton and every take as a clip, in meters, +Y up.
+
+What is read
+    The deforming skeleton: the bone tree the skin's clusters hang on when the file has a skin,
+    else the largest bone tree (IK helpers, controls and effectors in other trees are left out).
+    Leaf bones named ``*_end`` (Blender's and Maya's tip bones) become end sites. Every animation
+    stack is a clip (``<file>@<take>`` when there are several), sampled at the file's frame rate
+    over the stack's time span.
+
+How
+    ufbx converts the file's axes and unit to right-handed +Y up (front +Z) and meters when it
+    loads. Each frame, every node from the scene root down to the skeleton is evaluated by ufbx
+    (pre/post rotations, pivots, rotation orders and inherit types are its business) and composed
+    into world matrices; joint rotations are taken from those with the scale divided out, offsets
+    from the rest (default) pose, so scaled parents (Blender's armature objects) come out right.
+    A declared unit that makes the skeleton implausibly tall or short for a humanoid (the CMU
+    files: centimetres declared, CMU units x 100 stored) is replaced by a detected one, with a
+    warning; ``stages.import.units`` overrides.
+
+ufbx's Python objects must not outlive their scene: everything is copied into numpy arrays in
+:func:`_extract`, whose objects are gone before the scene is dropped.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.boundary import detect_unit
+from mocap.pipeline.conventions import METERS_PER_UNIT
+from mocap.pipeline.errors import ConfigError, InputError
+from mocap.pipeline.formats import Format, ReadOptions, Warn
+from mocap.pipeline.motion import Motion, SourceInfo
+from mocap.pipeline.skeleton import Skeleton
+
+__all__ = ["FBX", "read_fbx"]
+
+_INSTALL_HINT = "pip install ufbx"
+
+
+def _ufbx() -> Any:
+    try:
+        import ufbx
+    except ImportError:
+        raise ConfigError(f"reading FBX needs the ufbx package; install it with `{_INSTALL_HINT}`") from None
+    return ufbx
+
+
+def _matrix(m: Any) -> np.ndarray:
+    """A ufbx ``Matrix`` (four columns) as a 4x4 numpy array."""
+    out = np.eye(4)
+    for c, column in enumerate((m.c0, m.c1, m.c2, m.c3)):
+        out[:3, c] = (column.x, column.y, column.z)
+    return out
+
+
+def _tree(ufbx: Any, scene: Any) -> tuple[dict[int, Any], dict[int, int], list[int]]:
+    """Nodes by element id, each node's parent id, and the ids in depth-first order (parents first).
+
+    Built by walking ``children`` down from the scene root: ``Node.parent`` of the ufbx bindings
+    can answer a sibling after the tree has been walked (seen with ufbx 0.0.5), so it is not used.
+    """
+    nodes: dict[int, Any] = {}
+    parent: dict[int, int] = {}
+    order: list[int] = []
+    stack = [(scene.root_node, -1)]
+    while stack:
+        node, up = stack.pop()
+        key = int(node.element_id)
+        nodes[key] = node
+        parent[key] = up
+        order.append(key)
+        stack.extend((child, key) for child in reversed(list(node.children)))
+    return nodes, parent, order
+
+
+def _pick_skeleton(ufbx: Any, nodes: dict[int, Any], parent: dict[int, int], order: list[int]) -> int | None:
+    """The id of the root of the largest bone tree (the deforming skeleton; IK helpers and controls
+    form smaller trees of their own), or ``None`` when the file has no bones.
+
+    (The skin's clusters would name the deforming bones directly, but reading ``bone_node`` from
+    the ufbx 0.0.5 bindings corrupts the node objects; the largest tree is the same skeleton in
+    every file seen, with a control bone above the hips kept as the root when there is one.)"""
+    bone = {k: bool(nodes[k].attrib_type == ufbx.ElementType.BONE) for k in order}
+    if not any(bone.values()):
+        return None
+
+    def tree_root(key: int) -> int:
+        while parent[key] >= 0 and bone[parent[key]]:
+            key = parent[key]
+        return key
+
+    counts: dict[int, int] = {}
+    for key in order:
+        if bone[key]:
+            root = tree_root(key)
+            counts[root] = counts.get(root, 0) + 1
+    return max(counts, key=lambda k: counts[k])
+
+
+def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
+    """Everything the Motion needs, as plain Python and numpy values."""
+    nodes, parent_of, order = _tree(ufbx, scene)
+    root = _pick_skeleton(ufbx, nodes, parent_of, order)
+    if root is None:
+        raise InputError(path, "has no skeleton (no bone nodes); mocap reads skeletal animation")
+    children: dict[int, list[int]] = {}
+    for key in order:
+        children.setdefault(parent_of[key], []).append(key)
+    is_bone = {k: bool(nodes[k].attrib_type == ufbx.ElementType.BONE) for k in order}
+    joints: list[int] = []
+    parents: list[int] = []
+    sites: list[tuple[int, int]] = []
+
+    def walk(key: int, parent: int) -> None:
+        kids = [c for c in children.get(key, []) if is_bone[c]]
+        if parent >= 0 and not kids and str(nodes[key].name).lower().endswith("_end"):
+            sites.append((parent, key))
+            return
+        index = len(joints)
+        joints.append(key)
+        parents.append(parent)
+        for child in kids:
+            walk(child, index)
+
+    walk(root, -1)
+    # Nodes to evaluate: the root's ancestors below the scene root (their transforms move it), the
+    # skeleton, and the end sites.
+    ancestors = []
+    key = parent_of[root]
+    while key >= 0 and parent_of[key] >= 0:
+        ancestors.append(key)
+        key = parent_of[key]
+    ancestors.reverse()
+    evaluated = ancestors + joints + [k for _, k in sites]
+    rest = np.array([_matrix(nodes[k].node_to_world) for k in evaluated])
+    typed = [int(nodes[k].typed_id) for k in evaluated]
+    fps = float(scene.settings.frames_per_second) or 30.0
+    takes = []
+    for stack in scene.anim_stacks:
+        begin, end = float(stack.time_begin), float(stack.time_end)
+        frames = max(1, int(round((end - begin) * fps)) + 1)
+        world = np.empty((frames, len(evaluated), 4, 4))
+        anim = stack.anim
+        for f in range(frames):
+            # ufbx evaluates the whole transform stack (inherit modes such as Maya's segment scale
+            # compensation included); the evaluated scene is dropped before the next frame.
+            state = ufbx.evaluate_scene(scene, anim, begin + f / fps)
+            evaluated_nodes = state.nodes
+            for i, t in enumerate(typed):
+                world[f, i] = _matrix(evaluated_nodes[t].node_to_world)
+            del evaluated_nodes, state
+        takes.append((str(stack.name), world))
+    first = len(ancestors)
+    return {
+        "names": [str(nodes[k].name) for k in joints],
+        "parents": parents,
+        "site_parents": [p for p, _ in sites],
+        "joint_slice": slice(first, first + len(joints)),
+        "site_slice": slice(first + len(joints), len(evaluated)),
+        "rest": rest,
+        "takes": takes,
+        "fps": fps,
+        "declared_unit_m": float(scene.settings.original_unit_meters),
+        "up": str(scene.settings.original_axis_up.name).lower(),
+    }
+
+
+def _unique(names: list[str]) -> list[str]:
+    seen: dict[str, int] = {}
+    out = []
+    for name in names:
+        base = name or "joint"
+        count = seen.get(base, 0)
+        seen[base] = count + 1
+        out.append(base if count == 0 else f"{base}.{count}")
+    return out
+
+
+def _split(world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions ``(..., 3)``, rotations ``(..., 4)`` and scales ``(..., 3)`` of world matrices."""
+    scale = np.linalg.norm(world[..., :3, :3], axis=-2)
+    rotation = world[..., :3, :3] / np.maximum(scale[..., None, :], 1e-12)
+    return world[..., :3, 3].copy(), rot.from_matrix(rotation), scale
+
+
+def _locals(parents: list[int], pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local translations and rotations from world ones, joints on axis -2."""
+    local_t = pos.copy()
+    local_q = quat.copy()
+    for j, p in enumerate(parents):
+        if p >= 0:
+            inverse = rot.conjugate(quat[..., p, :])
+            local_t[..., j, :] = rot.rotate(inverse, pos[..., j, :] - pos[..., p, :])
+            local_q[..., j, :] = rot.multiply(inverse, quat[..., j, :])
+    return local_t, local_q
+
+
+def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lambda _: None) -> list[Motion]:
+    """Read an FBX file into one clip per animation stack, in meters, +Y up."""
+    path = Path(path)
+    ufbx = _ufbx()
+    try:
+        scene = ufbx.load_file(
+            str(path),
+            target_axes=ufbx.axes_right_handed_y_up,
+            target_unit_meters=1.0,
+            load_external_files=False,
+            ignore_embedded=True,
+        )
+    except ufbx.UfbxError as exc:
+        raise InputError(path, f"not a readable FBX file ({type(exc).__name__.removesuffix('Error')}: {exc})") from None
+    try:
+        data = _extract(ufbx, scene, path)
+    finally:
+        gc.collect()  # every ufbx object (some sit in reference cycles) goes before its scene
+        del scene
+    return _motions(path, data, options, warn)
+
+
+def _motions(path: Path, data: dict[str, Any], options: ReadOptions, warn: Warn) -> list[Motion]:
+    parents = data["parents"]
+    names = _unique(data["names"])
+    joints, site_slice = data["joint_slice"], data["site_slice"]
+    rest_pos, rest_quat, rest_scale = _split(data["rest"])
+    declared = data["declared_unit_m"]
+    # Units: ufbx gave meters by the declared unit; check that against a humanoid's height.
+    height = float(np.ptp(np.concatenate((rest_pos[joints], rest_pos[site_slice]))[:, 1]))
+    factor = 1.0
+    unit_name = _unit_name(declared)
+    if isinstance(options.units, (int, float)) or options.units != "auto":
+        if isinstance(options.units, str) and options.units not in METERS_PER_UNIT:
+            raise ConfigError(f"stages.import.units: invalid unit {options.units!r}. Valid units: {['auto', *METERS_PER_UNIT]} or a number")
+        wanted = float(options.units) if not isinstance(options.units, str) else METERS_PER_UNIT[options.units]
+        factor, unit_name = wanted / declared, str(options.units)
+    elif height > 0 and not 0.25 <= height <= 6.0:  # far off: not a mislabelled unit near the truth
+        name, meters = detect_unit(height / declared, path, lambda _: None)
+        if 0.9 <= height / declared * meters <= 2.4:
+            warn(
+                f"{path.name}: declares {unit_name} but the skeleton would be {height:.3g} m tall; read as "
+                f"{name} ({height / declared * meters:.3g} m); set stages.import.units to override"
+            )
+            factor, unit_name = meters / declared, name
+    if np.any(np.abs(rest_scale[joints] * (1.0 if factor == 1.0 else 1.0) - rest_scale[joints][:1]) > 1e-3):
+        warn(f"{path.name}: joints carry different scales; mocap keeps positions and drops the scale")
+    rest_pos = rest_pos * factor
+    rest_t, rest_q = _locals(parents, rest_pos[joints], rest_quat[joints])
+    sites = rest_pos[site_slice]
+    site_offsets = np.array([rot.rotate(rot.conjugate(rest_quat[joints][p]), s - rest_pos[joints][p]) for p, s in zip(data["site_parents"], sites)]).reshape(-1, 3)
+    skeleton = Skeleton(
+        names=tuple(names),
+        parents=tuple(parents),
+        offsets_m=rest_t,
+        rest_rotations_quat_wxyz=rest_q,
+        end_site_parents=tuple(data["site_parents"]),
+        end_site_offsets_m=site_offsets,
+    )
+    fps = data["fps"]
+    frame_time = Fraction(1, int(round(fps))) if abs(fps - round(fps)) < 1e-9 else Fraction(1.0 / fps).limit_denominator(1_000_000)
+    takes = data["takes"]
+    if not takes:
+        raise InputError(path, "has a skeleton but no animation (no take); nothing to read as motion")
+    motions = []
+    for take, world in takes:
+        pos, quat, _ = _split(world[:, joints])
+        pos = pos * factor
+        local_t, local_q = _locals(parents, pos, quat)
+        moving = np.abs(local_t[:, 1:] - rest_t[None, 1:]).max() if len(parents) > 1 else 0.0
+        clip = path.stem if len(takes) == 1 else f"{path.stem}@{take}"
+        if local_q.shape[0] > 1 and np.abs(local_q - local_q[:1]).max() < 1e-9 and np.abs(pos - pos[:1]).max() < 1e-9:
+            warn(f"{path.name}: take {take!r} is static: no joint moves in its {local_q.shape[0]} frames")
+        motions.append(
+            Motion(
+                name=clip,
+                skeleton=skeleton,
+                frame_time_s=frame_time,
+                root_translation_m=pos[:, 0],
+                local_rotations_quat_wxyz=local_q,
+                local_translations_m=local_t if moving > 1e-5 else None,
+                source=SourceInfo(
+                    path=str(path),
+                    format="fbx",
+                    units=unit_name,
+                    meters_per_unit=declared * factor,
+                    up_axis="z" if data["up"].endswith("z") else "y",
+                    extras={"take": take, "declared_meters_per_unit": declared},
+                ),
+            )
+        )
+    return motions
+
+
+def _unit_name(meters: float) -> str:
+    for name, value in METERS_PER_UNIT.items():
+        if math.isclose(value, meters, rel_tol=1e-9):
+            return name
+    return f"x{meters:g}"
+
+
+FBX = Format(
+    name="fbx",
+    extensions=(".fbx",),
+    description="Autodesk FBX, binary and ASCII (read, with ufbx)",
+    read=read_fbx,
+    requires=("ufbx",),
+    install_hint=_INSTALL_HINT,
+)
