@@ -21,7 +21,7 @@ import numpy as np
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.artifacts import Report
 from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
-from mocap.pipeline.errors import ConfigError
+from mocap.pipeline.errors import ConfigError, StageError
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import load_rig
 from mocap.pipeline.stage import Stage, StageContext
@@ -169,6 +169,10 @@ def _fall_reference(direction: str, character: Any, control_rate: float) -> np.n
     return build_reference(fall, character, control_rate).q
 
 
+#: A simulation that blows up is run again with half the step, down to this one (s).
+_MIN_RETRY_TIMESTEP = 0.001
+
+
 class TrackStage(Stage):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
@@ -189,39 +193,45 @@ class TrackStage(Stage):
         from .body import build_character
         from .output import to_motion
         from .reference import build_reference
-        from .simulate import Assist, Levels, simulate
+        from .simulate import Assist, Levels, Unstable, simulate
 
         motion: Motion = inputs["rig"] if "rig" in inputs else inputs["source"]
         rig = load_rig(config.rig)
-        nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
-        timestep = 1.0 / (config.control_rate * nstep)  # steps that fill each control period exactly
-        character = build_character(rig, timestep_s=timestep)
-        reference = build_reference(motion, character, config.control_rate)
-        falls = {d: _fall_reference(d, character, config.control_rate) for d in FALL_DIRECTIONS}
         perturbations = [*config.perturbations, *_random_perturbations(config, motion)]
-        monitor = BalanceMonitor(
-            character,
-            reference,
-            max_force_n=config.root_assist * character.total_mass_kg * 9.81,
-            pushed=tuple((p.time, p.time + p.duration) for p in perturbations),
-        )
+        nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
         started = time.perf_counter()
-        result = simulate(
-            character,
-            reference,
-            nstep=nstep,
-            segments=SEGMENTS,
-            pushes=_pushes(perturbations, motion),
-            assist=Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal),
-            levels=Levels(torso_threshold=config.torso_threshold, settle_threshold=config.settle_threshold, settle_s=config.settle_time),
-            kp_scale=config.kp_scale,
-            kd_scale=config.kd_scale,
-            balance=monitor,
-            falls=falls,
-            fall_style=config.fall_style,
-            fall_blend_s=config.fall_blend,
-            progress=context.progress,
-        )
+        while True:
+            timestep = 1.0 / (config.control_rate * nstep)  # steps that fill each control period exactly
+            character = build_character(rig, timestep_s=timestep)
+            reference = build_reference(motion, character, config.control_rate)
+            try:
+                result = simulate(
+                    character,
+                    reference,
+                    nstep=nstep,
+                    segments=SEGMENTS,
+                    pushes=_pushes(perturbations, motion),
+                    assist=Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal),
+                    levels=Levels(torso_threshold=config.torso_threshold, settle_threshold=config.settle_threshold, settle_s=config.settle_time),
+                    kp_scale=config.kp_scale,
+                    kd_scale=config.kd_scale,
+                    balance=BalanceMonitor(
+                        character,
+                        reference,
+                        max_force_n=config.root_assist * character.total_mass_kg * 9.81,
+                        pushed=tuple((p.time, p.time + p.duration) for p in perturbations),
+                    ),
+                    falls={d: _fall_reference(d, character, config.control_rate) for d in FALL_DIRECTIONS},
+                    fall_style=config.fall_style,
+                    fall_blend_s=config.fall_blend,
+                    progress=context.progress,
+                )
+                break
+            except Unstable as exc:
+                if timestep <= _MIN_RETRY_TIMESTEP:
+                    raise StageError(f"{exc}; lower stages.track.kp_scale or stages.track.timestep") from None
+                context.warn(f"{exc} with a {timestep * 1000:g} ms step; simulated again with {timestep * 500:g} ms")
+                nstep *= 2
         wall = time.perf_counter() - started
         simulated = to_motion(character, result.qpos, reference.dt, motion)
         report = _tracking_report(character, reference, result, timestep, config, wall)

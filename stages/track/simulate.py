@@ -32,7 +32,12 @@ from mocap.pipeline.errors import StageError
 from .body import Character, set_assist, set_gains
 from .reference import Reference
 
-__all__ = ["Push", "Assist", "Levels", "Result", "simulate"]
+__all__ = ["Push", "Assist", "Levels", "Result", "Unstable", "simulate"]
+
+
+class Unstable(StageError):
+    """The physics blew up (MuJoCo reset the state); the stage may try a smaller step."""
+
 
 UPPER_SEGMENTS = ("head", "left_arm", "right_arm")
 
@@ -282,10 +287,7 @@ def _simulate(
             data.ctrl[:nhinge] = fall_from * (1.0 - h) + target * h
         mujoco.mj_step(model, data, nstep=nstep)
         if bad_qacc.number:  # MuJoCo reset the state: say so instead of tracking garbage
-            raise StageError(
-                f"track: the simulation went unstable at t={t:.3f} s (MuJoCo: NaN or huge accelerations, "
-                f"DOF {int(bad_qacc.lastinfo)}); lower stages.track.kp_scale or stages.track.timestep"
-            )
+            raise Unstable(f"track: the simulation went unstable at t={t:.3f} s (MuJoCo: NaN or huge accelerations, DOF {int(bad_qacc.lastinfo)})")
         if level < 3 and max_force > 0:
             fx, fy, fz = data.actuator_force[nhinge:].tolist()
             norm = math.sqrt(fx * fx + fy * fy + fz * fz)

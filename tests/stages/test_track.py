@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import mujoco
@@ -222,12 +223,11 @@ def test_random_pushes_repeat_with_their_seed(walk) -> None:  # type: ignore[no-
     assert sum(level["level"] == 2 for level in first["levels"]) >= 3  # each push is felt
 
 
-def test_an_unstable_simulation_is_an_error_not_a_log_file(walk, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
-    from mocap.pipeline import StageError
-
+def test_an_unstable_simulation_runs_again_with_a_finer_step_and_leaves_no_log_file(walk, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(StageError, match=r"track: the simulation went unstable at t=0\.\d+ s .*lower stages\.track\.kp_scale"):
-        run_track(walk, kp_scale=100.0, kd_scale=0.001)
+    _, report, warnings = run_track(walk, kp_scale=100.0, kd_scale=0.001)  # blows up with 5 ms steps
+    assert any(re.match(r"track: the simulation went unstable at t=0\.\d+ s .* with a 5 ms step; simulated again with 2\.5 ms", w) for w in warnings)
+    assert report["timestep"] < 0.005
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
