@@ -150,7 +150,6 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         return d if np.all(np.linalg.norm(d, axis=-1) > 1e-6) else None
 
     world = np.empty((frames, len(names), 3, 3))
-    world_rest = {}
 
     def side_line(a: str, b: str) -> tuple[np.ndarray, np.ndarray]:
         return src[a][0] - src[b][0], rest[a][0] - rest[b][0]
