@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mocap.converters.fbx import read_fbx
-from mocap.pipeline import InputError
+from mocap.pipeline import InputError, ReadOptions
 from mocap.pipeline.kinematics import world_positions
 
 from ..conftest import DATA, run_cli
@@ -49,7 +49,7 @@ def test_cmu_fbx_declares_centimetres_but_holds_cmu_units_x100() -> None:
     assert any("declares cm but the skeleton would be" in w and "cmu_cm" in w for w in warnings)
     height = np.ptp(world_positions(motion)[0, :, 1])
     assert 1.3 < height < 1.9 and motion.source.meters_per_unit == pytest.approx(0.00056444)
-    forced = read_fbx(FBX_DIR / "07_01_cmu.fbx", options=__import__("mocap.pipeline", fromlist=["ReadOptions"]).ReadOptions(units="cm"))[0]
+    forced = read_fbx(FBX_DIR / "07_01_cmu.fbx", options=ReadOptions(units="cm"))[0]
     assert np.ptp(world_positions(forced)[0, :, 1]) > 20.0  # the declared unit, as asked
 
 

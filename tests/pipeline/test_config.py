@@ -45,7 +45,7 @@ def test_set_overrides_apply_last_with_toml_values(tmp_path: Path) -> None:
         ("stages.export.skeleton=bones", "stages.export.skeleton: expected 'rig' or 'source', got 'bones'"),
         ("stages.import.up_axis=x", "stages.import.up_axis: expected 'auto' or 'y' or 'z', got 'x'"),
         ('stages.export.formats=["fbx"]', "stages.export.formats: format 'fbx' cannot be written. Writable formats: ['bvh']"),
-        ('stages.export.formats=["usd"]', "stages.export.formats: Invalid format 'usd'. Available formats: ['bvh', 'fbx']"),
+        ('stages.export.formats=["usd"]', "stages.export.formats: Invalid format 'usd'. Available formats: ['bvh', 'fbx', 'gltf']"),
         ("pipeline.seed=1.5", "pipeline.seed: expected an integer, got 1.5"),
         ("colour=1", "config: unknown table 'colour'"),
         ("stages.export.formats=[]", "expected at least one format"),
