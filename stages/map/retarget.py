@@ -210,6 +210,8 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         foot_rest = facing.T @ (src_rest[tip][1] - src_rest[tip][0]) if tip.endswith("foot") and tip in src_rest else None
         place(tip, normals[upper], n_rest, foot_rest)
 
+    world[:, index["hip"]] = _tilt_pelvis(rig, world, index)
+
     # Root and legs: the middle of the rig's hip joints on the (scaled) middle of the source's.
     src_hips = 0.5 * (src["left_upper_leg"][0] + src["right_upper_leg"][0])
     rig_hips = 0.5 * (offsets[index["left_upper_leg"]] + offsets[index["right_upper_leg"]])
@@ -309,6 +311,34 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         source=source.source.on_new_skeleton(mapped_from=source.skeleton.names[0]),
     )
     return Retargeted(motion=motion, clamped_frames=clamped, scale=ratio, aim_world_quat_wxyz=world_q)
+
+
+def _tilt_pelvis(rig: Rig, world: np.ndarray, index: dict[str, int]) -> np.ndarray:
+    """The pelvis world rotations ``(F, 3, 3)``, pitched to take over hip flexion past its limit.
+
+    A trunk folded onto the thighs (mocapbank's sit-to-stand: about 145 degrees between them,
+    Table II's hip allows 1.9 rad) cannot be a hip angle alone; a person tilts the pelvis. The
+    pelvis turns about the thigh's first (outermost) axis by what the more flexed thigh exceeds, so
+    both thighs come back within range, and the lower back, solved against the tilted pelvis,
+    bends the other way to keep the trunk where the source has it.
+    """
+    hip = world[:, index["hip"]]
+    excess = np.zeros(len(hip))
+    axis = None
+    for side in ("left", "right"):
+        bone = rig.bone(f"{side}_upper_leg")
+        if not bone.dofs:
+            return hip
+        first = bone.dofs[0]
+        local = rot.from_matrix(np.swapaxes(hip, -1, -2) @ world[:, index[bone.name]])
+        angles = split_angles(local[:, None], np.zeros(len(bone.dofs), dtype=int), np.array([d.axis for d in bone.dofs]))
+        over = np.maximum(angles[:, 0] - first.upper, 0.0) + np.minimum(angles[:, 0] - first.lower, 0.0)
+        excess = np.where(np.abs(over) > np.abs(excess), over, excess)
+        axis = np.array(first.axis) if axis is None else axis
+    if axis is None or not np.any(excess):
+        return hip
+    turn = rot.to_matrix(rot.from_axis_angle(axis, excess))
+    return hip @ turn
 
 
 def _compose(angles: np.ndarray, axes: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ..conftest import BVH_DIR, BVH_FILES, run_cli
+from ..conftest import BVH_DIR, BVH_FILES, DATA, run_cli
 
 pytestmark = pytest.mark.bpy
 
@@ -31,39 +31,53 @@ SEGMENTS = {
 BEYOND_THE_RIG = {"mocapbank_sit_stand.bvh"}
 
 
-def blender_points(path: Path, heads: list[str], tails: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    """World head positions of ``heads`` and tail positions of ``tails`` per frame, Blender's axes."""
+def blender_points(path: Path, heads: list[str], tails: list[str], fps: float = 0.0, frames: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """World head positions of ``heads`` and tail positions of ``tails`` per frame, Blender's axes,
+    with Blender's own importer for the file's format."""
     import bpy
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.import_anim.bvh(filepath=str(path), target="ARMATURE", global_scale=1.0, frame_start=1, use_fps_scale=False,
-                            update_scene_fps=False, update_scene_duration=True, rotate_mode="NATIVE")
-    (armature,) = [o for o in bpy.context.scene.objects if o.type == "ARMATURE"]
+    if fps:
+        bpy.context.scene.render.fps = int(round(fps))
+    if path.suffix == ".bvh":
+        bpy.ops.import_anim.bvh(filepath=str(path), target="ARMATURE", global_scale=1.0, frame_start=1, use_fps_scale=False,
+                                update_scene_fps=False, update_scene_duration=True, rotate_mode="NATIVE")
+    elif path.suffix == ".fbx":
+        bpy.ops.import_scene.fbx(filepath=str(path), ignore_leaf_bones=False, automatic_bone_orientation=False, anim_offset=1.0)
+    else:
+        bpy.ops.import_scene.gltf(filepath=str(path), bone_heuristic="TEMPERANCE")
+    armature = max((o for o in bpy.context.scene.objects if o.type == "ARMATURE"), key=lambda a: len(a.pose.bones))
     start, end = (int(round(v)) for v in armature.animation_data.action.frame_range)
+    if frames:  # the take's span, which may run past the last key (Kenney's: 21 frames, keys to 16)
+        end = start + frames - 1
     world = armature.matrix_world
+
+    def bone(name: str):  # type: ignore[no-untyped-def]
+        return armature.pose.bones.get(name) or armature.pose.bones[name.replace("joint", "Node_")]
+
     h = np.empty((end - start + 1, len(heads), 3))
     t = np.empty((end - start + 1, len(tails), 3))
     for i, frame in enumerate(range(start, end + 1)):
         bpy.context.scene.frame_set(frame)
         for j, name in enumerate(heads):
-            h[i, j] = world @ armature.pose.bones[name].head
+            h[i, j] = world @ bone(name).head
         for j, name in enumerate(tails):
-            t[i, j] = world @ armature.pose.bones[name].tail
+            t[i, j] = world @ bone(name).tail
     return h, t
 
 
 @pytest.fixture(scope="module")
 def mapped(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("map_blender") / "out"
-    result = run_cli("run", BVH_DIR, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","map","export"]')
+    result = run_cli("run", BVH_DIR, *OTHER, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","map","export"]')
     assert result.returncode == 0, result.stderr
     return out
 
 
-def _directions(path: Path, joint_of: dict[str, str], tail_of: dict[str, str]) -> dict[str, np.ndarray]:
+def _directions(path: Path, joint_of: dict[str, str], tail_of: dict[str, str], fps: float = 0.0, frames: int = 0) -> dict[str, np.ndarray]:
     heads = sorted(set(joint_of.values()))
     tails = sorted(set(tail_of.values()))
-    h, t = blender_points(path, heads, tails)
+    h, t = blender_points(path, heads, tails, fps, frames)
     out = {}
     for bone, (a, b) in SEGMENTS.items():
         start = h[:, heads.index(joint_of[a])]
@@ -72,14 +86,20 @@ def _directions(path: Path, joint_of: dict[str, str], tail_of: dict[str, str]) -
     return out
 
 
-@pytest.mark.parametrize("path", BVH_FILES, ids=lambda p: p.name)
+# Blender reads binary FBX only; the glTF humanoids have unnamed joints (Blender's Node_<n>).
+OTHER = [DATA / "fbx" / "07_01_cmu.fbx", DATA / "fbx" / "09_11_cmu.fbx", DATA / "fbx" / "maya_kenney_character_7700_binary.fbx",
+         DATA / "gltf" / "CesiumMan.glb", DATA / "gltf" / "RiggedFigure.glb"]
+
+
+@pytest.mark.parametrize("path", [*BVH_FILES, *OTHER], ids=lambda p: p.name)
 def test_blender_sees_the_rig_follow_the_source(path: Path, mapped: Path) -> None:
     report = json.loads((mapped / path.stem / "report.json").read_text())["mapping"]
     first = {bone: joints[0] for bone, joints in report["mapped"].items()}
     source_tail = {"neck": report["mapped"]["neck"][-1]}
-    source = _directions(path, first, source_tail)
-    rig = _directions(mapped / path.stem / f"{path.stem}.bvh", {b: b for b in first}, {"neck": "neck"})
+    motion = json.loads((mapped / path.stem / "report.json").read_text())["motion"]
     skip = 1 if report["dropped_first_frame"] else 0
+    source = _directions(path, first, source_tail, motion["fps"], motion["frames"])  # the imported clip's frames
+    rig = _directions(mapped / path.stem / f"{path.stem}.bvh", {b: b for b in first}, {"neck": "neck"})
     angles = []
     for bone in SEGMENTS:
         a, b = source[bone][skip:], rig[bone]
