@@ -158,7 +158,8 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
 
     def on_result(result: Any) -> None:
         if result.status != "ok":
-            err.print(f"[red]FAILED[/red] {result.input}: {result.stage}: {result.reason}", markup=True, highlight=False)
+            reason = result.reason if result.reason.startswith(f"{result.stage}: ") else f"{result.stage}: {result.reason}"
+            err.print(f"[red]FAILED[/red] {result.input}: {reason}", markup=True, highlight=False)
             if args.debug and result.traceback:
                 err.print(result.traceback, markup=False)
         for line in result.warnings:
