@@ -4,7 +4,8 @@ For each clip: the stage's simulation time (control loop included: targets, leve
 contact bookkeeping) and a bare loop that only calls ``mj_step(model, data, nstep=k)`` as many times
 on the same model, in one run. Prints both, the real-time factor (simulated seconds per wall second)
 and the overhead ratio; the last line is ``realtime_factor=<x> overhead_vs_mj_step=<y>`` for the
-demo walk. Real CMU clips join once the map stage puts them on the rig.
+demo walk. The real CMU walk (../shared/data/bvh/cmu_cgspeed_02_01_walk.bvh) is mapped onto the rig
+by the map stage first.
 
 Usage: python benchmarks/track_speed.py [--rounds N]
 """
@@ -18,19 +19,31 @@ from pathlib import Path
 import mujoco
 
 from mocap.converters.bvh import read_bvh
+from mocap.pipeline import Motion, StageContext
 from mocap.pipeline.conventions import SEGMENTS
 from mocap.pipeline.rig import load_rig
+from mocap.stages.map import MapConfig, MapStage
 from mocap.stages.track import TrackConfig
 from mocap.stages.track.body import build_character
 from mocap.stages.track.reference import build_reference
 from mocap.stages.track.simulate import Assist, simulate
 
-WALK = Path(__file__).resolve().parents[1] / "configs" / "motions" / "walk.bvh"
+REPO = Path(__file__).resolve().parents[1]
+WALK = REPO / "configs" / "motions" / "walk.bvh"
+CMU_WALK = REPO.parent / "shared" / "data" / "bvh" / "cmu_cgspeed_02_01_walk.bvh"
+
+
+def on_rig(path: Path) -> Motion:
+    motion = read_bvh(path)[0]
+    if path == WALK:
+        return motion
+    context = StageContext(clip=path.stem, input_path=path, warn=lambda _: None)
+    return MapStage().run({"source": motion}, MapConfig(), context)["rig"]
 
 
 def measure(path: Path, rounds: int) -> tuple[float, float, float]:
     config = TrackConfig()
-    motion = read_bvh(path)[0]
+    motion = on_rig(path)
     nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
     character = build_character(load_rig(config.rig), timestep_s=1.0 / (config.control_rate * nstep))
     reference = build_reference(motion, character, config.control_rate)
@@ -57,8 +70,14 @@ def main() -> int:
     args = parser.parse_args()
     print(f"mujoco {mujoco.__version__}; best of {args.rounds} rounds")
     print(f"{'clip':12s} {'sim s':>7s} {'stage s':>8s} {'mj_step s':>10s} {'realtime':>9s} {'overhead':>9s}")
-    duration, stage, bare = measure(WALK, args.rounds)
-    print(f"{'demo walk':12s} {duration:7.2f} {stage:8.3f} {bare:10.3f} {duration / stage:8.1f}x {stage / bare:8.2f}x")
+    results = {}
+    for name, path in (("CMU 02_01", CMU_WALK), ("demo walk", WALK)):
+        if not path.is_file():
+            print(f"{name:12s} (missing: {path})")
+            continue
+        duration, stage, bare = results[name] = measure(path, args.rounds)
+        print(f"{name:12s} {duration:7.2f} {stage:8.3f} {bare:10.3f} {duration / stage:8.1f}x {stage / bare:8.2f}x")
+    duration, stage, bare = results["demo walk"]
     print(f"realtime_factor={duration / stage:.1f} overhead_vs_mj_step={stage / bare:.2f}")
     return 0
 
