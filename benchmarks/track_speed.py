@@ -1,8 +1,8 @@
 """The track stage's speed against a bare ``mj_step`` loop over the same compiled model and steps.
 
 For each clip: the stage's simulation time (control loop included: targets, levels, the assist,
-contact bookkeeping) and a bare loop that only calls ``mj_step(model, data, nstep=k)`` as many times
-on the same model, in one run. Prints both, the real-time factor (simulated seconds per wall second)
+contact bookkeeping) and a bare loop that calls ``mj_step(model, data, nstep=k)`` as many times on
+the same model, setting only the servo targets, in one run. Prints both, the real-time factor (simulated seconds per wall second)
 and the overhead ratio; the last line is ``realtime_factor=<x> overhead_vs_mj_step=<y>`` for the
 demo walk. The real CMU walk (../shared/data/bvh/cmu_cgspeed_02_01_walk.bvh) is mapped onto the rig
 by the map stage first.
@@ -15,8 +15,10 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 import mujoco
+import numpy as np
 
 from mocap.converters.bvh import read_bvh
 from mocap.pipeline import Motion, StageContext
@@ -41,24 +43,45 @@ def on_rig(path: Path) -> Motion:
     return MapStage().run({"source": motion}, MapConfig(), context)["rig"]
 
 
+def record(character: Any, reference: Any, nstep: int) -> list[tuple[np.ndarray, ...]]:
+    """The state and inputs the stage gives mj_step on each tick (one untimed run)."""
+    steps: list[tuple[np.ndarray, ...]] = []
+    step = mujoco.mj_step
+
+    def recording(model: Any, data: Any, nstep: int = 1) -> None:
+        steps.append((data.qpos.copy(), data.qvel.copy(), data.ctrl.copy(), data.xfrc_applied.copy()))
+        step(model, data, nstep=nstep)
+
+    mujoco.mj_step = recording
+    try:
+        simulate(character, reference, nstep=nstep, segments=SEGMENTS, assist=Assist(max_force_fraction=TrackConfig().root_assist))
+    finally:
+        mujoco.mj_step = step
+    return steps
+
+
 def measure(path: Path, rounds: int) -> tuple[float, float, float]:
     config = TrackConfig()
     motion = on_rig(path)
     nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
     character = build_character(load_rig(config.rig), timestep_s=1.0 / (config.control_rate * nstep))
     reference = build_reference(motion, character, config.control_rate)
+    recorded = record(character, reference, nstep)
     stage_best = bare_best = float("inf")
     for _ in range(rounds):
         start = time.perf_counter()
         simulate(character, reference, nstep=nstep, segments=SEGMENTS, assist=Assist(max_force_fraction=config.root_assist))
         stage_best = min(stage_best, time.perf_counter() - start)
+        # The bare loop replays the stage's own trajectory: before each mj_step it restores the
+        # state and inputs the stage had there (recorded once, untimed), so MuJoCo does exactly the
+        # same work; only the control logic around mj_step is missing.
         data = mujoco.MjData(character.model)
-        data.qpos[:3] = reference.root_pos[0]
-        data.qpos[3:7] = reference.root_quat[0]
-        data.qpos[character.qpos_adr] = reference.q[0]
-        data.ctrl[: len(character.kp)] = reference.q[0]
         start = time.perf_counter()
-        for _ in range(reference.ticks):
+        for qpos, qvel, ctrl, xfrc in recorded:
+            data.qpos[:] = qpos
+            data.qvel[:] = qvel
+            data.ctrl[:] = ctrl
+            data.xfrc_applied[:] = xfrc
             mujoco.mj_step(character.model, data, nstep=nstep)
         bare_best = min(bare_best, time.perf_counter() - start)
     return reference.ticks * reference.dt, stage_best, bare_best
