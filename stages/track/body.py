@@ -33,7 +33,7 @@ _ARMATURE_MIN = 0.002  # kg m^2
 _MAX_TIMESTEP = 0.005  # s: the largest physics step the servos are sized for
 _FRICTION = (1.0, 0.005, 0.0001)
 _SOLREF = (0.01, 1.0)  # stiff contacts: millimetres of penetration under body weight
-_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
+_SOLIMP = (0.98, 0.995, 0.0005, 0.5, 2.0)  # a narrow transition: under 5 mm of sole penetration on the walk
 
 
 @dataclass(frozen=True)
