@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mocap.converters.bvh import read_bvh
-from mocap.pipeline import ConfigError, StageContext, world_positions
+from mocap.pipeline import ConfigError, ReadOptions, StageContext, world_positions
 from mocap.pipeline.kinematics import forward_kinematics
 from mocap.pipeline.rig import load_rig
 from mocap.pipeline.schema import build_config
@@ -231,14 +231,16 @@ def test_an_unstable_simulation_runs_again_with_a_finer_step_and_leaves_no_log_f
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
-@pytest.mark.parametrize("name", ["cmu_cgspeed_02_01_walk.bvh", "cmu_cgspeed_09_03_run.bvh", "bvhtoolbox_walk01.bvh"])
+@pytest.mark.parametrize("name", ["bvh/cmu_cgspeed_02_01_walk.bvh", "bvh/cmu_cgspeed_09_03_run.bvh", "bvh/bvhtoolbox_walk01.bvh", "fbx/07_01_cmu.fbx"])
 def test_mapped_real_mocap_tracks_without_falling(name: str) -> None:
+    from mocap.pipeline.registry import reader_for
     from mocap.stages.map import MapConfig, MapStage
 
-    from ..conftest import BVH_DIR
+    from ..conftest import DATA
 
-    source = read_bvh(BVH_DIR / name)[0]
-    context = StageContext(clip=name, input_path=BVH_DIR / name, warn=lambda _: None)
+    path = DATA / name
+    source = reader_for(path)(path, ReadOptions(), lambda _: None)[0]
+    context = StageContext(clip=path.stem, input_path=path, warn=lambda _: None)
     rig = MapStage().run({"source": source}, MapConfig(), context)["rig"]
     simulated, report, _ = run_track(rig)
     assert report["fall"] is None, report["fall"]
