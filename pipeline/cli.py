@@ -21,13 +21,13 @@ from .errors import MocapError, UsageError
 
 _EPILOG = """\
 examples:
-  mocap demo -o out/                          run the default pipeline on the built-in walk
-  mocap run takes/ -o out/ -j 4               every .bvh under takes/, 4 worker processes
-  mocap run a.bvh -o out/ --set 'stages.export.units="cm"'
+  mocap demo -o out/                          import, map, track, export on the built-in walk
+  mocap run takes/ -o out/ -j 4               every .bvh .fbx .glb .gltf under takes/, 4 worker processes
+  mocap run a.fbx -o out/ --set stages.export.skeleton=source   the simulated motion on a.fbx's skeleton
+  mocap run a.bvh -o out/ --set 'pipeline.stages=["import","map","export"]'   mapped, not simulated
   mocap stage import walk.bvh -o walk.mcb     one stage; its output is an intermediate file
-  mocap stage export walk.mcb -o exported/
-  mocap inspect walk.bvh --json
-  mocap run walk.bvh -o out/ --set 'pipeline.stages=["import","track","export"]'   physics tracking
+  mocap stage map walk.mcb -o mapped.mcb
+  mocap inspect walk.bvh --json               skeleton, frames, units and the detected rig mapping
   mocap cache info
 """
 
@@ -49,8 +49,9 @@ def _cache_options(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mocap",
-        description="Motion-capture pipeline: read and write BVH, re-simulate rig motions in MuJoCo (track), "
-                    "with plug-in stages and a content-addressed cache.",
+        description="Motion-capture pipeline: read BVH, FBX and glTF, map any humanoid onto the 18-bone rig "
+                    "(map), re-simulate it in MuJoCo (track) and write BVH, with plug-in stages and a "
+                    "content-addressed cache.",
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -81,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     stage.add_argument("--clip", help="clip to use when the intermediate holds several")
     _common(stage)
 
-    inspect = sub.add_parser("inspect", help="skeleton tree, frames, fps, units of a file or intermediate")
+    inspect = sub.add_parser("inspect", help="skeleton tree, frames, fps, units and rig mapping of a file or intermediate")
     inspect.add_argument("path", type=Path, metavar="PATH")
     inspect.add_argument("--json", action="store_true", help="machine-readable output")
     inspect.add_argument("--save-mapping", type=Path, metavar="FILE",
