@@ -76,14 +76,13 @@ def _tree(ufbx: Any, scene: Any) -> tuple[dict[int, Any], dict[int, int], list[i
     return nodes, parent, order
 
 
-def _pick_skeleton(ufbx: Any, nodes: dict[int, Any], parent: dict[int, int], order: list[int]) -> int | None:
+def _pick_skeleton(bone: dict[int, bool], parent: dict[int, int], order: list[int]) -> int | None:
     """The id of the root of the largest bone tree (the deforming skeleton; IK helpers and controls
     form smaller trees of their own), or ``None`` when the file has no bones.
 
     (The skin's clusters would name the deforming bones directly, but reading ``bone_node`` from
     the ufbx 0.0.5 bindings corrupts the node objects; the largest tree is the same skeleton in
     every file seen, with a control bone above the hips kept as the root when there is one.)"""
-    bone = {k: bool(nodes[k].attrib_type == ufbx.ElementType.BONE) for k in order}
     if not any(bone.values()):
         return None
 
@@ -103,13 +102,13 @@ def _pick_skeleton(ufbx: Any, nodes: dict[int, Any], parent: dict[int, int], ord
 def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
     """Everything the Motion needs, as plain Python and numpy values."""
     nodes, parent_of, order = _tree(ufbx, scene)
-    root = _pick_skeleton(ufbx, nodes, parent_of, order)
+    is_bone = {k: bool(nodes[k].attrib_type == ufbx.ElementType.BONE) for k in order}
+    root = _pick_skeleton(is_bone, parent_of, order)
     if root is None:
         raise InputError(path, "has no skeleton (no bone nodes); mocap reads skeletal animation")
     children: dict[int, list[int]] = {}
     for key in order:
         children.setdefault(parent_of[key], []).append(key)
-    is_bone = {k: bool(nodes[k].attrib_type == ufbx.ElementType.BONE) for k in order}
     joints: list[int] = []
     parents: list[int] = []
     sites: list[tuple[int, int]] = []

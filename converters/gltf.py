@@ -80,7 +80,7 @@ class _File:
 
     def buffer(self, index: int) -> bytes:
         if index not in self._buffers:
-            entry = self._list("buffers")[index]
+            entry = self.array("buffers")[index]
             uri = entry.get("uri")
             if uri is None:
                 if self._glb_bin is None:
@@ -105,7 +105,8 @@ class _File:
             self._buffers[index] = blob
         return self._buffers[index]
 
-    def _list(self, key: str) -> list[Any]:
+    def array(self, key: str) -> list[Any]:
+        """The document's top-level list ``key`` (``nodes``, ``skins``...), empty when absent."""
         value = self.doc.get(key, [])
         if not isinstance(value, list):
             raise InputError(self.path, f"{key}: expected a list")
@@ -115,11 +116,11 @@ class _File:
         """Accessor ``index`` as float64 ``(count, width)``."""
         where = f"accessors[{index}]"
         try:
-            acc = self._list("accessors")[index]
+            acc = self.array("accessors")[index]
             kind = _COMPONENTS[acc["componentType"]]
             width = _WIDTH[acc["type"]]
             count = int(acc["count"])
-            view = self._list("bufferViews")[acc["bufferView"]]
+            view = self.array("bufferViews")[acc["bufferView"]]
         except (IndexError, KeyError, TypeError) as exc:
             raise InputError(self.path, f"{where}: malformed ({exc})") from None
         item = np.dtype(kind).itemsize * width
@@ -170,8 +171,8 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lam
     """Read a glTF 2.0 file into one clip per animation, in meters, +Y up."""
     path = Path(path)
     gl = _File(path)
-    nodes = gl._list("nodes")
-    skins = gl._list("skins")
+    nodes = gl.array("nodes")
+    skins = gl.array("skins")
     if not skins or not skins[0].get("joints"):
         raise InputError(path, "has no skin (no skeleton); mocap reads skeletal animation")
     parent_of = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
@@ -222,7 +223,7 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lam
     rest = world_of(static)
     takes = []
     rate = float(options.fps or 0.0)
-    for a, anim in enumerate(gl._list("animations")):
+    for a, anim in enumerate(gl.array("animations")):
         samplers = anim.get("samplers", [])
         channels = [c for c in anim.get("channels", []) if c.get("target", {}).get("node") in chain_index]
         inputs = [gl.accessor(int(samplers[c["sampler"]]["input"]))[:, 0] for c in channels]

@@ -109,7 +109,7 @@ def motions_from_world(path: Path, data: SampledScene, format_name: str, options
                 f"{name} ({height / declared * meters:.3g} m); set stages.import.units to override"
             )
             factor, unit_name = meters / declared, name
-    if np.any(np.abs(rest_scale[joints] * (1.0 if factor == 1.0 else 1.0) - rest_scale[joints][:1]) > 1e-3):
+    if np.any(np.abs(rest_scale[joints] - rest_scale[joints][:1]) > 1e-3):
         warn(f"{path.name}: joints carry different scales; mocap keeps positions and drops the scale")
     rest_pos = rest_pos * factor
     rest_t, rest_q = _locals(parents, rest_pos[joints], rest_quat[joints])

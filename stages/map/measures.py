@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from mocap.pipeline import rotations as rot
 from mocap.pipeline.kinematics import forward_kinematics, world_positions
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
@@ -39,10 +40,11 @@ def _directions(mapping: Mapping, points: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion) -> dict[str, np.ndarray]:
-    """Angle ``(F,)`` in degrees between each measured rig bone and its source counterpart."""
+def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Angle ``(F,)`` in degrees between each measured rig bone and its source counterpart
+    (``source_points``: the source's :func:`world_positions`, when the caller has them)."""
     rig_mapping = resolve(load_preset("rig18"), rig_motion.skeleton)
-    src = _directions(mapping, world_positions(source))
+    src = _directions(mapping, world_positions(source) if source_points is None else source_points)
     ours = _directions(rig_mapping, world_positions(rig_motion))
     out = {}
     for bone in MEASURED:
@@ -64,16 +66,14 @@ def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float)
 
 def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: Rig) -> dict[str, Any]:
     """The quality measures of a mapped clip, for ``report.json``."""
-    errors = direction_errors(source, mapping, rig_motion)
-    every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
     src_points = world_positions(source)
+    errors = direction_errors(source, mapping, rig_motion, src_points)
+    every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
     rig_pos, rig_rot = forward_kinematics(rig_motion)
     names = rig_motion.skeleton.names
     dt = float(source.frame_time_s)
     sliding: dict[str, dict[str, float]] = {}
     lowest = np.inf
-    from mocap.pipeline import rotations as rot
-
     for side in ("left", "right"):
         start = mapping.start(f"{side}_foot")
         foot = names.index(f"{side}_foot")

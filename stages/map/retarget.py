@@ -105,7 +105,7 @@ def _rig_segments(rig: Rig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         follow = {"hip": "torso", "hip_to_torso": "torso", "torso": "neck"}.get(bone.name)
         if follow:
             end = points[names.index(follow)]
-        elif bone.name.endswith("shoulder") or bone.name.endswith("upper_arm") or bone.name.endswith("lower_arm") or bone.name.endswith("upper_leg") or bone.name.endswith("lower_leg"):
+        elif bone.name.endswith(("shoulder", "upper_arm", "lower_arm", "upper_leg", "lower_leg")):
             end = points[kids[0]]
         elif sites:
             end = points[sites[0]]
@@ -115,10 +115,10 @@ def _rig_segments(rig: Rig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def _bend_reference(rig: Rig, upper: str, lower: str) -> np.ndarray:
-    """The rig's bend-plane normal of a limb at rest: the lower bone's hinge, bent half-way."""
+def _bend_reference(rig: Rig, segments: dict[str, tuple[np.ndarray, np.ndarray]], upper: str, lower: str) -> np.ndarray:
+    """The rig's bend-plane normal of a limb at rest (``segments`` from :func:`_rig_segments`):
+    the lower bone's hinge, bent half-way."""
     dof = rig.bone(lower).dofs[0]
-    segments = _rig_segments(rig)
     u = segments[upper][1] - segments[upper][0]
     l_rest = segments[lower][1] - segments[lower][0]
     bent = rot.rotate(rot.from_axis_angle(np.array(dof.axis), np.array(0.5 * (dof.lower + dof.upper))), l_rest)
@@ -190,7 +190,7 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
     world[:, index["hip"]] = turn @ facing
     normals: dict[str, np.ndarray] = {}
     for upper, lower in _LIMBS:
-        n_rest = _bend_reference(rig, upper, lower)
+        n_rest = _bend_reference(rig, rest, upper, lower)
         parent = world[:, index[rig.bone(upper).parent or "hip"]]
         u, l = direction(upper), direction(lower)
         guess = parent @ n_rest
@@ -243,7 +243,7 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         l1 = float(np.linalg.norm(offsets[index[lower]]))
         l2 = float(np.linalg.norm(offsets[index[f"{side}_foot"]]))
         thigh, shin = _two_bone(hip_joint, ankles[side], normals[upper], l1, l2)
-        n_rest = _bend_reference(rig, upper, lower)
+        n_rest = _bend_reference(rig, rest, upper, lower)
         world[:, index[upper]] = _frame(thigh, normals[upper]) @ _frame(rest[upper][1] - rest[upper][0], n_rest).T
         world[:, index[lower]] = _frame(shin, normals[upper]) @ _frame(rest[lower][1] - rest[lower][0], n_rest).T
 
@@ -268,7 +268,7 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
             side = bone.name.split("_")[0]
             upper = f"{side}_upper_leg"
             shin = ankles[side] - joint_pos[:, i]
-            n_rest = _bend_reference(rig, upper, bone.name)
+            n_rest = _bend_reference(rig, rest, upper, bone.name)
             world_q[:, i] = rot.from_matrix(_frame(shin, normals[upper]) @ _frame(rest[bone.name][1] - rest[bone.name][0], n_rest).T)
         local = rot.multiply(rot.conjugate(solved[:, parent]), world_q[:, i])
         dofs = np.flatnonzero(dof_bone == i)

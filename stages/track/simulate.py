@@ -20,9 +20,11 @@ Everything is deterministic: no wall clock, no global random state.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -98,6 +100,23 @@ class Result:
     foot_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=bool))
 
 
+def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
+    """Run ``func`` with MuJoCo's warning handler silenced: an instability is reported as
+    :class:`Unstable`, not written to MUJOCO_LOG.TXT in the working folder."""
+
+    @functools.wraps(func)
+    def quiet(*args: Any, **kwargs: Any) -> Result:
+        previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda message: None)
+        try:
+            return func(*args, **kwargs)
+        finally:
+            mujoco.set_mju_user_warning(previous)
+
+    return quiet
+
+
+@_quiet_mujoco
 def simulate(
     character: Character,
     reference: Reference,
@@ -116,35 +135,6 @@ def simulate(
     progress: Callable[[int, int], None] = lambda done, total: None,
 ) -> Result:
     """Run the loop over the whole reference and record it."""
-    previous_handler = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(lambda message: None)  # instability is reported as a StageError, not MUJOCO_LOG.TXT
-    try:
-        return _simulate(
-            character, reference, nstep=nstep, segments=segments, pushes=pushes, assist=assist, levels=levels,
-            kp_scale=kp_scale, kd_scale=kd_scale, balance=balance, falls=falls, fall_style=fall_style,
-            fall_blend_s=fall_blend_s, progress=progress,
-        )
-    finally:
-        mujoco.set_mju_user_warning(previous_handler)
-
-
-def _simulate(
-    character: Character,
-    reference: Reference,
-    *,
-    nstep: int,
-    segments: dict[str, tuple[str, ...]],
-    pushes: Sequence[Push],
-    assist: Assist,
-    levels: Levels,
-    kp_scale: float,
-    kd_scale: float,
-    balance: Callable[..., str | None] | None,
-    falls: dict[str, np.ndarray] | None,
-    fall_style: str,
-    fall_blend_s: float,
-    progress: Callable[[int, int], None],
-) -> Result:
     model = character.model
     data = mujoco.MjData(model)
     kp = character.kp * kp_scale
