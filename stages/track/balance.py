@@ -8,7 +8,9 @@ Signals, checked every control tick:
   perturbation acts and for ``after_push_s`` after it (``pushed``): unpushed, a saturated assist
   means the body is behind its reference (a landing off the mark, a foot that slid), which the
   assist pulls back, not a fall; a body that really goes down trips the next two signals;
-- the pelvis is ``root_error_m`` away from the reference root (position deviation);
+- position deviation: the pelvis is ``root_error_m`` away from the reference root horizontally,
+  or has dropped below ``hip_drop_ratio`` of the reference root's height (a body that runs
+  crouched, its legs short of the reference's push-off, is upright and supported, not falling);
 - the trunk tilts ``tilt_deg`` more than the reference's (pose deviation).
 
 The fall direction is the way the body is going, relative to the character's heading: the
@@ -47,6 +49,7 @@ class BalanceMonitor:
     support_margin_m: float = 0.05
     assist_drift_m: float = 0.12
     root_error_m: float = 0.3
+    hip_drop_ratio: float = 0.6
     tilt_deg: float = 40.0
     pushed: tuple[tuple[float, float], ...] = ()  # (start, end) of each perturbation, seconds
     after_push_s: float = 1.5
@@ -89,7 +92,8 @@ class BalanceMonitor:
 
     def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, reference: Reference, tick: int, dt: float) -> str | None:
         d = data.qpos[:3] - reference.root_pos[tick]
-        root_error = math.sqrt(float(d @ d))
+        root_error = math.hypot(float(d[0]), float(d[1]))  # horizontal; MuJoCo's +Z is up
+        dropped = data.qpos[2] < self.hip_drop_ratio * reference.root_pos[tick][2]
         force = data.actuator_force[self._nhinge :]
         limits = self.character.model.actuator_forcerange[self._nhinge :, 1]
         saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(force.tolist(), limits.tolist()))
@@ -99,6 +103,7 @@ class BalanceMonitor:
         armed = any(start <= t <= end + self.after_push_s for start, end in self.pushed)
         lost = (
             root_error > self.root_error_m
+            or dropped
             or tilt_excess > self.tilt_deg
             or (armed and self._saturated_s >= self.saturation_s and (root_error > self.assist_drift_m or self._com_outside_support(data)))
         )

@@ -190,6 +190,7 @@ def simulate(
     err = np.zeros(3)
     torque = np.zeros(3)
     xfrc = data.xfrc_applied
+    jac_com = np.zeros((3, model.nv))  # d(centre of mass)/d(qvel); its root-slide block is the identity
     bad_qacc = data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
     for tick in range(ticks):
         t = tick * dt
@@ -254,8 +255,15 @@ def simulate(
             last_state = state
         if level < 3:
             if len(following) and levels.playback:
+                # Kinematic, but it must not push the body along: the root's velocity takes up the
+                # change of the centre of mass's velocity the playback would make. (Only the linear
+                # part: the orientation assist already steers the pelvis, and taking up the angular
+                # part too made the pelvis track worse on real walks.)
+                mujoco.mj_jacSubtreeCom(model, data, jac_com, hip)
+                change = play_ref_v[tick] - data.qvel[play_v]
                 data.qpos[play_q] = play_ref_q[tick]
                 data.qvel[play_v] = play_ref_v[tick]
+                data.qvel[:3] -= jac_com[:, play_v] @ change
             data.ctrl[:nhinge] = ctrl_ref[tick]
             if max_force > 0:  # the root assist: implicit servos on the root slides, plus a torque
                 data.ctrl[nhinge:] = assist_ctrl[tick]

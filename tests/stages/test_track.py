@@ -189,11 +189,17 @@ def test_strong_push_falls_the_way_it_was_pushed(walk, direction: str) -> None: 
 
 @pytest.mark.parametrize("direction", ["front", "left"])
 def test_tracked_fall_protects_the_head_better_than_a_ragdoll(walk, direction: str) -> None:  # type: ignore[no-untyped-def]
-    push = {"time": 2.0, "body": "torso", "force": PUSHES[direction], "duration": 0.2}
-    _, tracked, _ = run_track(walk, perturbations=[push])
-    _, ragdoll, _ = run_track(walk, perturbations=[push], fall_style="ragdoll")
-    assert ragdoll["head_impact_speed"] is not None and ragdoll["head_impact_speed"] > 0.5  # the ragdoll hits its head
-    assert (tracked["head_impact_speed"] or 0.0) <= 0.7 * ragdoll["head_impact_speed"]
+    # Where and how fast the head lands is chaotic in the moment of the push, so the same push is
+    # given at seven moments of the walk, and the braced fall must beat the ragdoll on each but at
+    # most one, and on the mean.
+    tracked, ragdoll = [], []
+    for start in (1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0):
+        push = {"time": start, "body": "torso", "force": PUSHES[direction], "duration": 0.2}
+        tracked.append(run_track(walk, perturbations=[push])[1]["head_impact_speed"] or 0.0)
+        ragdoll.append(run_track(walk, perturbations=[push], fall_style="ragdoll")[1]["head_impact_speed"] or 0.0)
+    assert max(ragdoll) > 0.5  # the ragdoll hits its head
+    assert sum(t <= 0.7 * r for t, r in zip(tracked, ragdoll)) >= 6, (tracked, ragdoll)
+    assert np.mean(tracked) <= 0.7 * np.mean(ragdoll), (tracked, ragdoll)
 
 
 def test_falling_references_brace_toward_the_fall() -> None:
@@ -231,7 +237,18 @@ def test_an_unstable_simulation_runs_again_with_a_finer_step_and_leaves_no_log_f
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
-@pytest.mark.parametrize("name", ["bvh/cmu_cgspeed_02_01_walk.bvh", "bvh/cmu_cgspeed_09_03_run.bvh", "bvh/bvhtoolbox_walk01.bvh", "fbx/07_01_cmu.fbx"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "bvh/cmu_cgspeed_02_01_walk.bvh",
+        "bvh/cmu_cgspeed_09_03_run.bvh",
+        "bvh/bvhtoolbox_walk01.bvh",
+        "bvh/cmu_3dsmax_scaled_131_03_hop_meters.bvh",
+        "fbx/07_01_cmu.fbx",
+        "fbx/09_11_cmu.fbx",
+        "gltf/CesiumMan.glb",
+    ],
+)
 def test_mapped_real_mocap_tracks_without_falling(name: str) -> None:
     from mocap.pipeline.registry import reader_for
     from mocap.stages.map import MapConfig, MapStage
