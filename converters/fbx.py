@@ -33,6 +33,7 @@ from mocap.pipeline.errors import ConfigError, InputError
 from mocap.pipeline.formats import Format, ReadOptions, Warn
 from mocap.pipeline.motion import Motion
 
+from .fbx_sample import baked_world
 from .world_pose import SampledScene, motions_from_world
 
 __all__ = ["FBX", "read_fbx"]
@@ -136,13 +137,21 @@ def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
     evaluated = ancestors + joints + [k for _, k in sites]
     rest = np.array([_matrix(nodes[k].node_to_world) for k in evaluated])
     typed = [int(nodes[k].typed_id) for k in evaluated]
+    position = {k: i for i, k in enumerate(evaluated)}
+    up = [position.get(parent_of[k], -1) for k in evaluated]
+    top = parent_of[evaluated[0]]
+    base = _matrix(nodes[top].node_to_world) if top >= 0 else np.eye(4)
     fps = float(scene.settings.frames_per_second) or 30.0
     takes = []
     for stack in scene.anim_stacks:
         begin, end = float(stack.time_begin), float(stack.time_end)
         frames = max(1, int(round((end - begin) * fps)) + 1)
-        world = np.empty((frames, len(evaluated), 4, 4))
         anim = stack.anim
+        world = baked_world(ufbx, scene, anim, [nodes[k] for k in evaluated], up, base, begin + np.arange(frames) / fps, fps)
+        if world is not None:
+            takes.append((str(stack.name), world))
+            continue
+        world = np.empty((frames, len(evaluated), 4, 4))
         for f in range(frames):
             # ufbx evaluates the whole transform stack (inherit modes such as Maya's segment scale
             # compensation included); the evaluated scene is dropped before the next frame.
@@ -192,6 +201,7 @@ def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
 FBX = Format(
     name="fbx",
     extensions=(".fbx",),
+    version="2",
     description="Autodesk FBX, binary and ASCII (read, with ufbx)",
     read=read_fbx,
     requires=("ufbx",),

@@ -37,7 +37,8 @@ class SampledScene:
         site_parents: ``E`` joints carrying an end site.
         joint_slice, site_slice: where the joints and the end sites are among the ``N`` sampled nodes.
         rest: ``(N, 4, 4)`` world matrices of the rest pose.
-        takes: ``[(take name, (F, N, 4, 4) world matrices)]``.
+        takes: ``[(take name, world)]``: world matrices ``(F, N, 4, 4)``, or world positions
+            ``(F, N, 3)`` and rotations ``(F, N, 4)`` when the reader composed them itself.
         fps: the rate the takes were sampled at.
         declared_unit_m: meters per unit the file declares (its matrices are already in meters).
         up: the file's original up axis ("y" or "z", for the report).
@@ -49,7 +50,7 @@ class SampledScene:
     joint_slice: slice
     site_slice: slice
     rest: np.ndarray
-    takes: list[tuple[str, np.ndarray]]
+    takes: list[tuple[str, np.ndarray | tuple[np.ndarray, np.ndarray]]]
     fps: float
     declared_unit_m: float
     up: str
@@ -130,7 +131,7 @@ def motions_from_world(path: Path, data: SampledScene, format_name: str, options
         raise InputError(path, "has a skeleton but no animation (no take); nothing to read as motion")
     motions = []
     for take, world in takes:
-        pos, quat, _ = _split(world[:, joints])
+        pos, quat = (world[0][:, joints], world[1][:, joints]) if isinstance(world, tuple) else _split(world[:, joints])[:2]
         pos = pos * factor
         local_t, local_q = _locals(parents, pos, quat)
         moving = np.abs(local_t[:, 1:] - rest_t[None, 1:]).max() if len(parents) > 1 else 0.0

@@ -155,13 +155,55 @@ def to_matrix(q: FloatArray) -> FloatArray:
 
 
 def from_matrix(m: FloatArray) -> FloatArray:
-    """Unit quaternions (w >= 0) of rotation matrices ``(..., 3, 3)``."""
-    from scipy.spatial.transform import Rotation
+    """Unit quaternions (w >= 0) of rotation matrices ``(..., 3, 3)``.
 
+    Shepperd's method: each matrix is read from the largest of w, x, y, z, so no branch divides by
+    a small number. Most rotations of a skeleton are under 120 degrees, where w leads; the others
+    are taken separately.
+    """
     m = np.asarray(m, dtype=np.float64)
-    q = xyzw_to_wxyz(Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat())
-    q = np.where(q[..., :1] < 0.0, -q, q)
-    return q.reshape(m.shape[:-2] + (4,))
+    shape = m.shape[:-2]
+    flat = m.reshape(-1, 9)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.ascontiguousarray(flat.T)
+    trace = m00 + m11 + m22
+    w = 0.5 * np.sqrt(np.maximum(1.0 + trace, 0.0))
+    q = np.empty((len(flat), 4))
+    leads = w >= 0.5  # 4 w^2 = 1 + trace >= 1 >= 1 + 2 m_ii - trace: w is the largest component
+    d = 0.25 / np.where(leads, w, 1.0)
+    q[:, 0] = w
+    q[:, 1] = (m21 - m12) * d
+    q[:, 2] = (m02 - m20) * d
+    q[:, 3] = (m10 - m01) * d
+    rest = np.nonzero(~leads)[0]
+    if len(rest):
+        a = [v[rest] for v in (m00, m01, m02, m10, m11, m12, m20, m21, m22)]
+        q[rest] = _shepperd(*a)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.where(q[:, :1] < 0.0, -q, q)
+    return q.reshape(shape + (4,))
+
+
+def _shepperd(m00: FloatArray, m01: FloatArray, m02: FloatArray, m10: FloatArray, m11: FloatArray, m12: FloatArray, m20: FloatArray, m21: FloatArray, m22: FloatArray) -> FloatArray:
+    """Quaternions ``(N, 4)`` of matrices given by their entries, each from its largest component."""
+    leads = np.stack((1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22, 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22), axis=-1)
+    big = 0.5 * np.sqrt(np.maximum(leads, 0.0))
+    sums = {  # 4 * (component pair products): (w x, w y, w z, x y, x z, y z)
+        (0, 1): m21 - m12, (0, 2): m02 - m20, (0, 3): m10 - m01,
+        (1, 2): m01 + m10, (1, 3): m02 + m20, (2, 3): m12 + m21,
+    }
+    which = np.argmax(leads, axis=-1)
+    q = np.zeros((len(m00), 4))
+    for lead in range(4):
+        i = np.nonzero(which == lead)[0]
+        if not len(i):
+            continue
+        top = big[i, lead]
+        q[i, lead] = top
+        scale = 0.25 / top
+        for other in range(4):
+            if other != lead:
+                q[i, other] = sums[(min(lead, other), max(lead, other))][i] * scale
+    return q
 
 
 def angle_between(a: FloatArray, b: FloatArray) -> FloatArray:

@@ -1,0 +1,151 @@
+"""World matrices of FBX nodes on every frame of a take, from ufbx's baked animation.
+
+ufbx bakes each animated node's local transform (pre/post rotations, pivots, offsets and rotation
+order folded in) into translation, rotation and scale keys, resampled at the file's frame rate;
+here the keys are read once into arrays, interpolated at the frame times (linear, quaternions by
+normalised lerp on the shorter arc: the keys sit on the frames, so this only matters between keys
+ufbx kept off the grid) and composed down the tree with numpy. That is about twenty times faster
+than evaluating the scene frame by frame, and the same numbers for nodes that inherit their
+parent's transform normally. A node that does not (Maya's segment scale compensation, FBX's
+``RrSs`` inherit type) makes :func:`baked_world` answer ``None``, and the caller evaluates the scene
+frame by frame instead.
+"""
+
+from __future__ import annotations
+
+from itertools import chain
+from operator import attrgetter
+from typing import Any
+
+import numpy as np
+
+from mocap.pipeline import rotations as rot
+
+__all__ = ["baked_world"]
+
+_KEY_TIME = attrgetter("time")
+_VALUE = attrgetter("value")
+
+
+def _keys(keys: Any, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Key times ``(K,)`` and values ``(K, width)`` of a baked key list (ufbx's Vec3 and Quat
+    values are tuples, x y z [w]: read flat, without a Python object per component)."""
+    items = list(keys)
+    times = np.fromiter(map(_KEY_TIME, items), dtype=np.float64, count=len(items))
+    values = np.fromiter(chain.from_iterable(map(_VALUE, items)), dtype=np.float64, count=width * len(items))
+    return times, values.reshape(-1, width)
+
+
+def _vec3_keys(keys: Any) -> tuple[np.ndarray, np.ndarray]:
+    return _keys(keys, 3)
+
+
+def _quat_keys(keys: Any) -> tuple[np.ndarray, np.ndarray]:
+    times, xyzw = _keys(keys, 4)
+    return times, xyzw[:, [3, 0, 1, 2]]
+
+
+def _at(times: np.ndarray, keys_t: np.ndarray, keys_v: np.ndarray, *, quaternion: bool) -> np.ndarray:
+    """Key values ``(K, C)`` at ``times`` ``(F,)``: held before the first key and after the last."""
+    if len(keys_t) == 1:
+        return np.broadcast_to(keys_v[0], (len(times), keys_v.shape[1])).copy()
+    if len(keys_t) == len(times) and np.allclose(keys_t, times, rtol=0.0, atol=1e-9):
+        return keys_v  # one key on every frame (what the bake resampled to)
+    upper = np.clip(np.searchsorted(keys_t, times, side="right"), 1, len(keys_t) - 1)
+    lower = upper - 1
+    span = keys_t[upper] - keys_t[lower]
+    u = np.clip((times - keys_t[lower]) / np.where(span > 0, span, 1.0), 0.0, 1.0)[:, None]
+    a, b = keys_v[lower], keys_v[upper]
+    if quaternion:
+        b = np.where(np.sum(a * b, axis=1, keepdims=True) < 0.0, -b, b)
+        out = a * (1.0 - u) + b * u
+        return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return a * (1.0 - u) + b * u
+
+
+def _trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """4x4 matrices ``(F, 4, 4)`` of translation ``(F, 3)``, rotation (w, x, y, z) ``(F, 4)``, scale ``(F, 3)``."""
+    w, x, y, z = rotation.T
+    out = np.zeros((len(rotation), 4, 4))
+    out[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    out[:, 0, 1] = 2 * (x * y - w * z)
+    out[:, 0, 2] = 2 * (x * z + w * y)
+    out[:, 1, 0] = 2 * (x * y + w * z)
+    out[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    out[:, 1, 2] = 2 * (y * z - w * x)
+    out[:, 2, 0] = 2 * (x * z - w * y)
+    out[:, 2, 1] = 2 * (y * z + w * x)
+    out[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    out[:, :3, :3] *= scale[:, None, :]
+    out[:, :3, 3] = translation
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def baked_world(
+    ufbx: Any, scene: Any, anim: Any, nodes: list[Any], parents: list[int], base: np.ndarray, times: np.ndarray, fps: float
+) -> tuple[np.ndarray, np.ndarray] | np.ndarray | None:
+    """World poses of ``nodes`` at ``times`` (seconds), or ``None``.
+
+    ``parents[i]`` is the index in ``nodes`` of node i's parent, or -1 for the top node, whose
+    parent (the scene root, which carries ufbx's axis and unit conversion) has world matrix ``base``
+    ``(4, 4)``. The answer is world positions ``(F, N, 3)`` and rotations ``(F, N, 4)`` when every
+    scale on the way is uniform (composed as quaternions, no matrix is split again), else world
+    matrices ``(F, N, 4, 4)``.
+    """
+    normal = ufbx.InheritMode.NORMAL
+    if any(node.inherit_mode != normal for node in nodes):
+        return None
+    baked = ufbx.bake_anim(scene, anim, resample_rate=fps, key_reduction_enabled=False)
+    try:
+        by_id = {int(b.typed_id): b for b in baked.nodes}
+        local = []
+        for node in nodes:
+            b = by_id.get(int(node.typed_id))
+            if b is None:
+                t = node.local_transform
+                local.append(
+                    (
+                        np.array([[t.translation.x, t.translation.y, t.translation.z]]),
+                        np.array([[t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z]]),
+                        np.array([[t.scale.x, t.scale.y, t.scale.z]]),
+                    )
+                )
+            else:
+                local.append(
+                    (
+                        _at(times, *_vec3_keys(b.translation_keys), quaternion=False),
+                        _at(times, *_quat_keys(b.rotation_keys), quaternion=True),
+                        _at(times, *_vec3_keys(b.scale_keys), quaternion=False),
+                    )
+                )
+        del by_id
+    finally:
+        baked.free()
+    base_scale = np.linalg.norm(base[:3, :3], axis=0)
+    uniform = np.ptp(base_scale) <= 1e-9 * base_scale.max() and all(np.ptp(s, axis=1).max() <= 1e-9 * max(1e-300, float(np.abs(s).max())) for _, _, s in local)
+    if not uniform:
+        return _compose_matrices(local, parents, base, len(times))
+    return _compose_quaternions(local, parents, base, base_scale[0], len(times))
+
+
+def _compose_matrices(local: list[tuple[np.ndarray, np.ndarray, np.ndarray]], parents: list[int], base: np.ndarray, frames: int) -> np.ndarray:
+    world = np.empty((frames, len(local), 4, 4))
+    for i, (t, r, s) in enumerate(local):
+        up = parents[i]
+        world[:, i] = (world[:, up] if up >= 0 else base) @ _trs(t, r, s)
+    return world
+
+
+def _compose_quaternions(local: list[tuple[np.ndarray, np.ndarray, np.ndarray]], parents: list[int], base: np.ndarray, base_scale: float, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    pos = np.empty((frames, len(local), 3))
+    quat = np.empty((frames, len(local), 4))
+    scale = np.empty((frames, len(local)))
+    base_q = rot.from_matrix(base[:3, :3] / base_scale)
+    for i, (t, r, s) in enumerate(local):
+        up = parents[i]
+        parent_p, parent_q, parent_s = (pos[:, up], quat[:, up], scale[:, up, None]) if up >= 0 else (base[:3, 3], base_q, base_scale)
+        pos[:, i] = parent_p + parent_s * rot.rotate(parent_q, t)
+        quat[:, i] = rot.multiply(parent_q, r)
+        scale[:, i] = (parent_s * s[:, :1]).reshape(-1) if up >= 0 else base_scale * s[:, 0]
+    return pos, quat
