@@ -34,9 +34,10 @@ from mocap.pipeline.formats import Format, ReadOptions, Warn
 from mocap.pipeline.motion import Motion
 
 from .fbx_sample import baked_world
+from .fbx_write import write_fbx
 from .world_pose import SampledScene, motions_from_world
 
-__all__ = ["FBX", "read_fbx"]
+__all__ = ["FBX", "read_fbx", "write_fbx"]
 
 _INSTALL_HINT = "pip install ufbx"
 
@@ -202,8 +203,9 @@ FBX = Format(
     name="fbx",
     extensions=(".fbx",),
     version="2",
-    description="Autodesk FBX, binary and ASCII (read, with ufbx)",
+    description="Autodesk FBX: binary and ASCII read (ufbx), binary 7.4 written",
     read=read_fbx,
+    write=write_fbx,
     requires=("ufbx",),
     install_hint=_INSTALL_HINT,
 )

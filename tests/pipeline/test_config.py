@@ -44,7 +44,7 @@ def test_set_overrides_apply_last_with_toml_values(tmp_path: Path) -> None:
         ("stages.export.formatz=1", "stages.export: unknown key 'formatz'. Valid keys: ['formats', 'skeleton', 'units', 'up_axis']"),
         ("stages.export.skeleton=bones", "stages.export.skeleton: expected 'rig' or 'source', got 'bones'"),
         ("stages.import.up_axis=x", "stages.import.up_axis: expected 'auto' or 'y' or 'z', got 'x'"),
-        ('stages.export.formats=["fbx"]', "stages.export.formats: format 'fbx' cannot be written. Writable formats: ['bvh']"),
+        ('stages.export.formats=["gltf"]', "stages.export.formats: format 'gltf' cannot be written. Writable formats: ['bvh', 'fbx']"),
         ('stages.export.formats=["usd"]', "stages.export.formats: Invalid format 'usd'. Available formats: ['bvh', 'fbx', 'gltf']"),
         ("pipeline.seed=1.5", "pipeline.seed: expected an integer, got 1.5"),
         ("colour=1", "config: unknown table 'colour'"),
