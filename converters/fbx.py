@@ -33,6 +33,7 @@ from mocap.pipeline.errors import ConfigError, InputError
 from mocap.pipeline.formats import Format, ReadOptions, Warn
 from mocap.pipeline.motion import Motion
 
+from .fbx_mesh import read_skinned_mesh
 from .fbx_sample import baked_world
 from .fbx_write import write_fbx
 from .world_pose import SampledScene, motions_from_world
@@ -173,6 +174,7 @@ def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
         "takes": takes,
         "fps": fps,
         "declared_unit_m": float(scene.settings.original_unit_meters),
+        "has_skin": len(scene.skin_deformers) > 0,
         "up": str(scene.settings.original_axis_up.name).lower(),
     }
 
@@ -196,14 +198,22 @@ def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
     finally:
         gc.collect()  # every ufbx object (some sit in reference cycles) goes before its scene
         del scene
-    return motions_from_world(path, SampledScene(**data), "fbx", options, warn)
+    has_skin = data.pop("has_skin")
+    motions = motions_from_world(path, SampledScene(**data), "fbx", options, warn)
+    if has_skin and options.mesh:
+        mesh = read_skinned_mesh(path, motions[0].skeleton.names, warn)
+        if mesh is not None:
+            factor = motions[0].source.meters_per_unit / data["declared_unit_m"]
+            mesh = mesh if factor == 1.0 else mesh.scaled(factor)
+            motions = [m.replace(mesh=mesh) for m in motions]
+    return motions
 
 
 FBX = Format(
     name="fbx",
     extensions=(".fbx",),
-    version="2",
-    description="Autodesk FBX: binary and ASCII read (ufbx), binary 7.4 written",
+    version="3",
+    description="Autodesk FBX: binary and ASCII read (ufbx), binary 7.4 written, skinned mesh carried",
     read=read_fbx,
     write=write_fbx,
     requires=("ufbx",),

@@ -39,6 +39,8 @@ from mocap.pipeline.boundary import Z_UP_TO_Y_UP, change_basis, unit_for_writing
 from mocap.pipeline.formats import Warn, WriteOptions
 from mocap.pipeline.motion import Motion
 
+from .fbx_write_mesh import add_mesh
+
 __all__ = ["write_fbx", "KTIME_PER_SECOND"]
 
 KTIME_PER_SECOND = 46186158000
@@ -145,6 +147,21 @@ def _euler_xyz_deg(quats: np.ndarray) -> np.ndarray:
     """FBX Lcl Rotation (x, y, z) in degrees of rotations ``(..., 4)``: R = Rz Ry Rx."""
     zyx = np.rad2deg(rot.to_euler(quats, "ZYX"))
     return zyx[..., ::-1]
+
+
+def _rest_world(motion: Motion) -> dict[str, np.ndarray]:
+    """World matrices ``(4, 4)`` of every joint in the rest pose, in meters and mocap's axes."""
+    skel = motion.skeleton
+    out: dict[str, np.ndarray] = {}
+    world: list[np.ndarray] = []
+    for j, name in enumerate(skel.names):
+        local = np.eye(4)
+        local[:3, :3] = rot.to_matrix(np.asarray(skel.rest_rotations_quat_wxyz[j]))
+        local[:3, 3] = skel.offsets_m[j]
+        parent = skel.parents[j]
+        world.append(local if parent < 0 else world[parent] @ local)
+        out[name] = world[-1]
+    return out
 
 
 def write_fbx(motion: Motion, path: Path, options: WriteOptions = WriteOptions(), warn: Warn = lambda _: None) -> list[Path]:
@@ -267,6 +284,22 @@ def write_fbx(motion: Motion, path: Path, options: WriteOptions = WriteOptions()
                 connections.add("C", "OP", curve_id, node_id, f"d|{'XYZ'[axis]}")
                 curves += 1
 
+    extra: dict[str, int] = {}
+    if motion.mesh is not None:
+        to_file = rot.to_matrix(rot.conjugate(Z_UP_TO_Y_UP)) if up_axis == "z" else np.eye(3)
+        extra = add_mesh(
+            motion.mesh,
+            objects=objects,
+            connections=connections,
+            ids=ids,
+            int64=Int64,
+            joint_ids=dict(zip(skel.names, model_ids)),
+            joint_world_rest=_rest_world(motion),
+            to_file=to_file,
+            length_scale=1.0 / meters_per_unit,
+            p=_p,
+        )
+
     definitions = root.add("Definitions")
     definitions.add("Version", 100)
     counts = {
@@ -278,6 +311,8 @@ def write_fbx(motion: Motion, path: Path, options: WriteOptions = WriteOptions()
         "AnimationCurveNode": curve_nodes,
         "AnimationCurve": curves,
     }
+    for kind, count in extra.items():
+        counts[kind] = counts.get(kind, 0) + count
     definitions.add("Count", sum(counts.values()))
     for kind, count in counts.items():
         definitions.add("ObjectType", kind).add("Count", count)

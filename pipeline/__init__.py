@@ -12,7 +12,8 @@ from importlib.metadata import PackageNotFoundError, version
 
 from .errors import ConfigError, InputError, MocapError, MotionError, PluginError, StageError, UsageError
 from .formats import Format, ReadOptions, WriteOptions
-from .kinematics import forward_kinematics, rest_pose, world_positions
+from .kinematics import forward_kinematics, rest_pose, skinned_vertices, world_positions
+from .mesh import SkinnedMesh
 from .motion import Motion, SourceInfo
 from .skeleton import Skeleton
 from .stage import InputFile, Stage, StageContext
@@ -33,6 +34,7 @@ __all__ = [
     "PluginError",
     "ReadOptions",
     "Skeleton",
+    "SkinnedMesh",
     "SourceInfo",
     "Stage",
     "StageContext",
@@ -42,6 +44,7 @@ __all__ = [
     "forward_kinematics",
     "read_motion",
     "rest_pose",
+    "skinned_vertices",
     "world_positions",
     "write_motion",
 ]

@@ -312,6 +312,13 @@ def _describe(path: Path) -> tuple[Any, dict[str, Any]]:
         "meters_per_unit": m.source.meters_per_unit,
         "up_axis": m.source.up_axis,
         "rotation_orders": sorted(set(o for o in m.source.rotation_orders if o)),
+        "mesh": None if m.mesh is None else {
+            "name": m.mesh.name,
+            "vertices": m.mesh.num_vertices,
+            "polygons": len(m.mesh.face_sizes),
+            "materials": list(m.mesh.materials),
+            "skin_joints": list(m.mesh.skin_joints),
+        },
     }
 
 
@@ -336,6 +343,10 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
             show(c, depth + 1)
 
     show(0, 0)
+    if info["mesh"]:
+        mesh = info["mesh"]
+        print(f"  mesh {mesh['name']!r}: {mesh['vertices']} vertices, {mesh['polygons']} polygons, skinned to "
+              f"{len(mesh['skin_joints'])} joints, materials {', '.join(mesh['materials']) or '-'}")
     mapping = info["mapping"]
     if "preset" in mapping:
         print(f"  maps onto the rig with {mapping['preset']} (confidence {mapping['confidence']:.2f})"

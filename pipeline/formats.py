@@ -30,11 +30,14 @@ class ReadOptions:
             :data:`~mocap.pipeline.conventions.METERS_PER_UNIT`, or a number of meters per unit.
         up_axis: ``"auto"``, ``"y"`` or ``"z"``: the file's up axis, converted to +Y on read.
         fps: resampling rate for formats with free key times (glTF); ``None`` = from the file.
+        mesh: also read the skinned mesh, for formats that carry one (FBX), so that exporting onto
+            the source skeleton can put the character back.
     """
 
     units: str | float = "auto"
     up_axis: Literal["auto", "y", "z"] = "auto"
     fps: float | None = None
+    mesh: bool = True
 
 
 @dataclass(frozen=True, kw_only=True)

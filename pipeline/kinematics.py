@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from . import rotations as rot
+from .errors import MotionError
 from .motion import Motion
 from .rotations import FloatArray
 from .skeleton import Skeleton
 
-__all__ = ["forward_kinematics", "rest_pose", "end_site_positions", "world_positions"]
+__all__ = ["forward_kinematics", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices"]
 
 
 def _chain(
@@ -37,6 +38,18 @@ def world_positions(motion: Motion) -> FloatArray:
     """World joint positions ``(F, J, 3)`` followed by end sites: ``(F, J + E, 3)``."""
     pos, wrot = forward_kinematics(motion)
     return np.concatenate((pos, end_site_positions(motion.skeleton, pos, wrot)), axis=1)
+
+
+def skinned_vertices(motion: Motion) -> FloatArray:
+    """Vertex positions ``(F, V, 3)`` of the motion's skinned mesh on every frame (linear blend)."""
+    if motion.mesh is None:
+        raise MotionError(f"motion {motion.name!r}: has no mesh")
+    pos, wrot = forward_kinematics(motion)
+    world = np.zeros(pos.shape[:2] + (4, 4))
+    world[..., :3, :3] = rot.to_matrix(wrot)
+    world[..., :3, 3] = pos
+    world[..., 3, 3] = 1.0
+    return motion.mesh.deformed(world, motion.skeleton.names)
 
 
 def rest_pose(skeleton: Skeleton) -> tuple[FloatArray, FloatArray]:

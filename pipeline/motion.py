@@ -11,6 +11,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import MotionError
+from .mesh import SkinnedMesh
 from .rotations import FloatArray
 from .skeleton import Skeleton, frozen_array
 
@@ -119,6 +120,8 @@ class Motion:
             ``None``: then every non-root joint sits at its rest offset. Row 0 (the root) is ignored
             in favour of ``root_translation_m``.
         source: where the motion came from.
+        mesh: the skinned character that came with the skeleton (FBX), or ``None``; writers that
+            can carry a mesh put it back when the motion is on this skeleton.
     """
 
     name: str
@@ -128,9 +131,16 @@ class Motion:
     local_rotations_quat_wxyz: FloatArray
     local_translations_m: FloatArray | None = None
     source: SourceInfo = field(default_factory=SourceInfo)
+    mesh: SkinnedMesh | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "frame_time_s", as_frame_time(self.frame_time_s))
+        if self.mesh is not None:
+            if not isinstance(self.mesh, SkinnedMesh):
+                raise MotionError(f"motion {self.name!r}: expected a SkinnedMesh, got {type(self.mesh).__name__}")
+            missing = [n for n in self.mesh.skin_joints if n not in self.skeleton.names]
+            if missing:
+                raise MotionError(f"motion {self.name!r}: mesh {self.mesh.name!r} is bound to joints the skeleton lacks: {missing}")
         skel = self.skeleton
         if not isinstance(skel, Skeleton):
             raise MotionError(f"motion {self.name!r}: expected a Skeleton, got {type(skel).__name__}")

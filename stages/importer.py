@@ -24,11 +24,13 @@ class ImportConfig:
             "ft", "cmu") or a number of meters per file unit.
         up_axis: "auto", "y" or "z": the file's up axis, turned to +Y.
         fps: resampling rate for formats with free key times (glTF); 0 = from the file.
+        mesh: read the skinned mesh too (FBX), for exporting the character on its own skeleton.
     """
 
     units: str | float = "auto"
     up_axis: Literal["auto", "y", "z"] = "auto"
     fps: float = 0.0
+    mesh: bool = True
 
     def __post_init__(self) -> None:
         if self.fps < 0:
@@ -53,5 +55,5 @@ class ImportStage(Stage):
     def run(self, inputs: Mapping[str, Any], config: ImportConfig, context: StageContext) -> Mapping[str, Any]:
         path = inputs["file"].path
         read = reader_for(path)
-        options = ReadOptions(units=config.units, up_axis=config.up_axis, fps=config.fps or None)
+        options = ReadOptions(units=config.units, up_axis=config.up_axis, fps=config.fps or None, mesh=config.mesh)
         return {"clips": Clips(tuple(read(path, options, context.warn)))}

@@ -1,0 +1,126 @@
+"""A skinned mesh carried along with a source skeleton, so a writer can put the character back.
+
+Everything is in the motion's frame: meters, right-handed, +Y up. Positions are the bind pose in
+world space (the mesh's own transform at bind time already applied), so a writer can give the
+mesh an identity transform. Polygons are kept as they were (not triangulated): ``face_sizes``
+``(P,)`` corners per polygon and ``corner_vertices`` ``(C,)`` their vertex indices, polygon by
+polygon. Per-corner attributes are ``(C, ...)``.
+
+Skinning is linear blend: a vertex v bound with weight w to joint j follows
+``w * world_j(t) @ inverse(bind_world_j) @ v``, summed over its joints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MotionError
+from .rotations import FloatArray
+from .skeleton import frozen_array
+
+__all__ = ["SkinnedMesh"]
+
+
+def _frozen_int(value: object, shape: tuple[int | None, ...], what: str) -> np.ndarray:
+    array = np.array(value, dtype=np.int64)
+    if array.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, array.shape)):
+        raise MotionError(f"{what}: expected shape {shape}, got {array.shape}")
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, kw_only=True)
+class SkinnedMesh:
+    """One mesh, its materials and its skin.
+
+    Attributes:
+        name: the mesh's name in its file.
+        positions_m: ``(V, 3)`` bind-pose vertex positions in world space.
+        face_sizes: ``(P,)`` number of corners of each polygon (3 or more).
+        corner_vertices: ``(C,)`` vertex index of each corner, C = sum(face_sizes).
+        normals: ``(C, 3)`` per-corner normals, or ``None``.
+        uvs: ``(C, 2)`` per-corner texture coordinates, or ``None``.
+        materials: material names.
+        face_materials: ``(P,)`` index into ``materials`` of each polygon (empty when no materials).
+        skin_joints: ``K`` names of the joints the skin binds to.
+        bind_world: ``(K, 4, 4)`` world matrix of each of those joints at bind time.
+        weight_joint: ``(N,)`` index into ``skin_joints`` of each influence.
+        weight_vertex: ``(N,)`` vertex of each influence.
+        weight_value: ``(N,)`` weight of each influence.
+    """
+
+    name: str
+    positions_m: FloatArray
+    face_sizes: np.ndarray
+    corner_vertices: np.ndarray
+    normals: FloatArray | None = None
+    uvs: FloatArray | None = None
+    materials: tuple[str, ...] = ()
+    face_materials: np.ndarray | None = None
+    skin_joints: tuple[str, ...] = ()
+    bind_world: FloatArray | None = None
+    weight_joint: np.ndarray | None = None
+    weight_vertex: np.ndarray | None = None
+    weight_value: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        what = f"mesh {self.name!r}"
+        positions = frozen_array(self.positions_m, (None, 3), f"{what} positions_m")
+        sizes = _frozen_int(self.face_sizes, (None,), f"{what} face_sizes")
+        corners = _frozen_int(self.corner_vertices, (int(sizes.sum()),), f"{what} corner_vertices")
+        if len(sizes) and sizes.min() < 3:
+            raise MotionError(f"{what}: expected polygons of 3 or more corners, got one of {int(sizes.min())}")
+        if len(corners) and (corners.min() < 0 or corners.max() >= len(positions)):
+            raise MotionError(f"{what}: a corner names vertex {int(corners.max())}, but there are {len(positions)}")
+        object.__setattr__(self, "positions_m", positions)
+        object.__setattr__(self, "face_sizes", sizes)
+        object.__setattr__(self, "corner_vertices", corners)
+        if self.normals is not None:
+            object.__setattr__(self, "normals", frozen_array(self.normals, (len(corners), 3), f"{what} normals"))
+        if self.uvs is not None:
+            object.__setattr__(self, "uvs", frozen_array(self.uvs, (len(corners), 2), f"{what} uvs"))
+        object.__setattr__(self, "materials", tuple(self.materials))
+        face_materials = _frozen_int(self.face_materials if self.face_materials is not None else np.zeros(len(sizes) if self.materials else 0), (None,), f"{what} face_materials")
+        if len(face_materials) and (face_materials.min() < 0 or face_materials.max() >= len(self.materials)):
+            raise MotionError(f"{what}: a polygon names material {int(face_materials.max())}, but there are {len(self.materials)}")
+        object.__setattr__(self, "face_materials", face_materials)
+        joints = tuple(self.skin_joints)
+        object.__setattr__(self, "skin_joints", joints)
+        object.__setattr__(self, "bind_world", frozen_array(self.bind_world if self.bind_world is not None else np.zeros((0, 4, 4)), (len(joints), 4, 4), f"{what} bind_world"))
+        joint = _frozen_int(self.weight_joint if self.weight_joint is not None else (), (None,), f"{what} weight_joint")
+        vertex = _frozen_int(self.weight_vertex if self.weight_vertex is not None else (), (len(joint),), f"{what} weight_vertex")
+        value = frozen_array(self.weight_value if self.weight_value is not None else np.zeros(0), (len(joint),), f"{what} weight_value")
+        if len(joint) and (joint.min() < 0 or joint.max() >= len(joints) or vertex.min() < 0 or vertex.max() >= len(positions)):
+            raise MotionError(f"{what}: an influence names a joint or vertex that does not exist")
+        object.__setattr__(self, "weight_joint", joint)
+        object.__setattr__(self, "weight_vertex", vertex)
+        object.__setattr__(self, "weight_value", value)
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.positions_m.shape[0])
+
+    def scaled(self, factor: float) -> "SkinnedMesh":
+        """The mesh with every length multiplied by ``factor`` (a unit correction)."""
+        bind = np.array(self.bind_world)
+        bind[:, :3, 3] *= factor
+        return SkinnedMesh(**{**self._fields(), "positions_m": self.positions_m * factor, "bind_world": bind})
+
+    def deformed(self, joint_world: FloatArray, joint_names: tuple[str, ...]) -> FloatArray:
+        """Vertex positions ``(F, V, 3)`` under joint world matrices ``(F, J, 4, 4)`` (linear blend)."""
+        index = [joint_names.index(n) for n in self.skin_joints]
+        skinning = joint_world[:, index] @ np.linalg.inv(self.bind_world)[None]  # (F, K, 4, 4)
+        rest = np.concatenate((self.positions_m, np.ones((self.num_vertices, 1))), axis=1)
+        moved = np.einsum("fnab,nb->fna", skinning[:, self.weight_joint], rest[self.weight_vertex])[..., :3]
+        out = np.zeros((joint_world.shape[0], self.num_vertices, 3))
+        np.add.at(out, (slice(None), self.weight_vertex), moved * self.weight_value[None, :, None])
+        total = np.bincount(self.weight_vertex, weights=self.weight_value, minlength=self.num_vertices)
+        unbound = total <= 0
+        out[:, unbound] = self.positions_m[unbound]
+        out[:, ~unbound] /= total[~unbound][None, :, None]
+        return out
+
+    def _fields(self) -> dict[str, object]:
+        return {f: getattr(self, f) for f in self.__dataclass_fields__}
