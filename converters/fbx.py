@@ -149,7 +149,8 @@ def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
         begin, end = float(stack.time_begin), float(stack.time_end)
         frames = max(1, int(round((end - begin) * fps)) + 1)
         anim = stack.anim
-        world = baked_world(ufbx, scene, anim, [nodes[k] for k in evaluated], up, base, begin + np.arange(frames) / fps, fps)
+        joint_slice = slice(len(ancestors), len(ancestors) + len(joints))
+        world = baked_world(ufbx, scene, anim, [nodes[k] for k in evaluated], up, base, begin + np.arange(frames) / fps, fps, joint_slice)
         if world is not None:
             takes.append((str(stack.name), world))
             continue

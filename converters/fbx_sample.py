@@ -21,35 +21,41 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 
+from .world_pose import JointLocals
+
 __all__ = ["baked_world"]
 
 _KEY_TIME = attrgetter("time")
 _VALUE = attrgetter("value")
 
 
-def _keys(keys: Any, width: int) -> tuple[np.ndarray, np.ndarray]:
+def _keys(keys: Any, width: int, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Key times ``(K,)`` and values ``(K, width)`` of a baked key list (ufbx's Vec3 and Quat
-    values are tuples, x y z [w]: read flat, without a Python object per component)."""
+    values are tuples, x y z [w]: read flat, without a Python object per component). A list with a
+    key on every frame (what the bake resamples to) takes the frame times without reading its own."""
     items = list(keys)
-    times = np.fromiter(map(_KEY_TIME, items), dtype=np.float64, count=len(items))
     values = np.fromiter(chain.from_iterable(map(_VALUE, items)), dtype=np.float64, count=width * len(items))
-    return times, values.reshape(-1, width)
+    on_grid = len(items) == len(times) > 1 and abs(items[0].time - times[0]) < 1e-9 and abs(items[-1].time - times[-1]) < 1e-9
+    if on_grid and np.allclose(np.fromiter(map(_KEY_TIME, items[:: max(1, len(items) // 16)]), dtype=np.float64), times[:: max(1, len(items) // 16)], rtol=0.0, atol=1e-9):
+        return times, values.reshape(-1, width)
+    key_times = np.fromiter(map(_KEY_TIME, items), dtype=np.float64, count=len(items))
+    return key_times, values.reshape(-1, width)
 
 
-def _vec3_keys(keys: Any) -> tuple[np.ndarray, np.ndarray]:
-    return _keys(keys, 3)
+def _vec3_keys(keys: Any, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return _keys(keys, 3, times)
 
 
-def _quat_keys(keys: Any) -> tuple[np.ndarray, np.ndarray]:
-    times, xyzw = _keys(keys, 4)
-    return times, xyzw[:, [3, 0, 1, 2]]
+def _quat_keys(keys: Any, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    key_times, xyzw = _keys(keys, 4, times)
+    return key_times, xyzw[:, [3, 0, 1, 2]]
 
 
 def _at(times: np.ndarray, keys_t: np.ndarray, keys_v: np.ndarray, *, quaternion: bool) -> np.ndarray:
     """Key values ``(K, C)`` at ``times`` ``(F,)``: held before the first key and after the last."""
     if len(keys_t) == 1:
         return np.broadcast_to(keys_v[0], (len(times), keys_v.shape[1])).copy()
-    if len(keys_t) == len(times) and np.allclose(keys_t, times, rtol=0.0, atol=1e-9):
+    if keys_t is times:
         return keys_v  # one key on every frame (what the bake resampled to)
     upper = np.clip(np.searchsorted(keys_t, times, side="right"), 1, len(keys_t) - 1)
     lower = upper - 1
@@ -83,15 +89,15 @@ def _trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np
 
 
 def baked_world(
-    ufbx: Any, scene: Any, anim: Any, nodes: list[Any], parents: list[int], base: np.ndarray, times: np.ndarray, fps: float
-) -> tuple[np.ndarray, np.ndarray] | np.ndarray | None:
-    """World poses of ``nodes`` at ``times`` (seconds), or ``None``.
+    ufbx: Any, scene: Any, anim: Any, nodes: list[Any], parents: list[int], base: np.ndarray, times: np.ndarray, fps: float, joints: slice
+) -> JointLocals | np.ndarray | None:
+    """The poses of ``nodes`` at ``times`` (seconds), or ``None``.
 
     ``parents[i]`` is the index in ``nodes`` of node i's parent, or -1 for the top node, whose
     parent (the scene root, which carries ufbx's axis and unit conversion) has world matrix ``base``
-    ``(4, 4)``. The answer is world positions ``(F, N, 3)`` and rotations ``(F, N, 4)`` when every
-    scale on the way is uniform (composed as quaternions, no matrix is split again), else world
-    matrices ``(F, N, 4, 4)``.
+    ``(4, 4)``; the skeleton's joints are ``nodes[joints]``, root first. When every scale on the way
+    is uniform the answer is the joints' local poses (:class:`JointLocals`: only the root is
+    composed into the world, no matrix is split again); else world matrices ``(F, N, 4, 4)``.
     """
     normal = ufbx.InheritMode.NORMAL
     if any(node.inherit_mode != normal for node in nodes):
@@ -114,9 +120,9 @@ def baked_world(
             else:
                 local.append(
                     (
-                        _at(times, *_vec3_keys(b.translation_keys), quaternion=False),
-                        _at(times, *_quat_keys(b.rotation_keys), quaternion=True),
-                        _at(times, *_vec3_keys(b.scale_keys), quaternion=False),
+                        _at(times, *_vec3_keys(b.translation_keys, times), quaternion=False),
+                        _at(times, *_quat_keys(b.rotation_keys, times), quaternion=True),
+                        _at(times, *_vec3_keys(b.scale_keys, times), quaternion=False),
                     )
                 )
         del by_id
@@ -126,7 +132,7 @@ def baked_world(
     uniform = np.ptp(base_scale) <= 1e-9 * base_scale.max() and all(np.ptp(s, axis=1).max() <= 1e-9 * max(1e-300, float(np.abs(s).max())) for _, _, s in local)
     if not uniform:
         return _compose_matrices(local, parents, base, len(times))
-    return _compose_quaternions(local, parents, base, base_scale[0], len(times))
+    return _joint_locals(local, parents, base, base_scale[0], len(times), joints)
 
 
 def _compose_matrices(local: list[tuple[np.ndarray, np.ndarray, np.ndarray]], parents: list[int], base: np.ndarray, frames: int) -> np.ndarray:
@@ -137,15 +143,34 @@ def _compose_matrices(local: list[tuple[np.ndarray, np.ndarray, np.ndarray]], pa
     return world
 
 
-def _compose_quaternions(local: list[tuple[np.ndarray, np.ndarray, np.ndarray]], parents: list[int], base: np.ndarray, base_scale: float, frames: int) -> tuple[np.ndarray, np.ndarray]:
-    pos = np.empty((frames, len(local), 3))
-    quat = np.empty((frames, len(local), 4))
-    scale = np.empty((frames, len(local)))
-    base_q = rot.from_matrix(base[:3, :3] / base_scale)
-    for i, (t, r, s) in enumerate(local):
-        up = parents[i]
-        parent_p, parent_q, parent_s = (pos[:, up], quat[:, up], scale[:, up, None]) if up >= 0 else (base[:3, 3], base_q, base_scale)
-        pos[:, i] = parent_p + parent_s * rot.rotate(parent_q, t)
-        quat[:, i] = rot.multiply(parent_q, r)
-        scale[:, i] = (parent_s * s[:, :1]).reshape(-1) if up >= 0 else base_scale * s[:, 0]
-    return pos, quat
+def _joint_locals(
+    local: list[tuple[np.ndarray, np.ndarray, np.ndarray]], parents: list[int], base: np.ndarray, base_scale: float, frames: int, joints: slice
+) -> JointLocals:
+    """The root composed into the world through the nodes above it; the other joints' local
+    rotations as baked and their translations times their parent's world scale (uniform)."""
+    root = joints.start
+    pos, quat, scale = base[:3, 3], rot.from_matrix(base[:3, :3] / base_scale), np.full(frames, base_scale)
+    chain_to_root = []
+    i = root
+    while i >= 0:
+        chain_to_root.append(i)
+        i = parents[i]
+    world_scale: dict[int, np.ndarray] = {}
+    for i in reversed(chain_to_root):
+        t, r, s = local[i]
+        pos = pos + scale[:, None] * rot.rotate(quat, t)
+        quat = rot.multiply(quat, r)
+        scale = scale * s[:, 0]
+        world_scale[i] = scale
+    count = joints.stop - joints.start
+    translations = np.empty((frames, count, 3))
+    rotations = np.empty((frames, count, 4))
+    translations[:, 0] = pos
+    rotations[:, 0] = quat
+    for i in range(root + 1, joints.stop):
+        t, r, s = local[i]
+        parent_scale = world_scale[parents[i]]
+        translations[:, i - root] = parent_scale[:, None] * t
+        rotations[:, i - root] = r
+        world_scale[i] = parent_scale * s[:, 0]
+    return JointLocals(root_position=np.broadcast_to(pos, (frames, 3)).copy(), root_rotation=np.broadcast_to(quat, (frames, 4)).copy(), translations=translations, rotations=rotations)

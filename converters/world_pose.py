@@ -24,7 +24,24 @@ from mocap.pipeline.formats import ReadOptions, Warn
 from mocap.pipeline.motion import Motion, SourceInfo
 from mocap.pipeline.skeleton import Skeleton
 
-__all__ = ["SampledScene", "motions_from_world"]
+__all__ = ["JointLocals", "SampledScene", "motions_from_world"]
+
+
+@dataclass(frozen=True)
+class JointLocals:
+    """A take as local poses, for readers that have them (the FBX reader's baked keys).
+
+    Attributes:
+        root_position: ``(F, 3)`` world position of the root joint.
+        root_rotation: ``(F, 4)`` its world rotation.
+        translations: ``(F, J, 3)`` each joint's translation in its parent's frame (row 0 unused).
+        rotations: ``(F, J, 4)`` each joint's rotation relative to its parent (row 0 unused).
+    """
+
+    root_position: np.ndarray
+    root_rotation: np.ndarray
+    translations: np.ndarray
+    rotations: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -37,8 +54,8 @@ class SampledScene:
         site_parents: ``E`` joints carrying an end site.
         joint_slice, site_slice: where the joints and the end sites are among the ``N`` sampled nodes.
         rest: ``(N, 4, 4)`` world matrices of the rest pose.
-        takes: ``[(take name, world)]``: world matrices ``(F, N, 4, 4)``, or world positions
-            ``(F, N, 3)`` and rotations ``(F, N, 4)`` when the reader composed them itself.
+        takes: ``[(take name, world)]``: world matrices ``(F, N, 4, 4)``, or the joints' local
+            poses (:class:`JointLocals`).
         fps: the rate the takes were sampled at.
         declared_unit_m: meters per unit the file declares (its matrices are already in meters).
         up: the file's original up axis ("y" or "z", for the report).
@@ -50,7 +67,7 @@ class SampledScene:
     joint_slice: slice
     site_slice: slice
     rest: np.ndarray
-    takes: list[tuple[str, np.ndarray | tuple[np.ndarray, np.ndarray]]]
+    takes: list[tuple[str, np.ndarray | JointLocals]]
     fps: float
     declared_unit_m: float
     up: str
@@ -131,19 +148,22 @@ def motions_from_world(path: Path, data: SampledScene, format_name: str, options
         raise InputError(path, "has a skeleton but no animation (no take); nothing to read as motion")
     motions = []
     for take, world in takes:
-        pos, quat = (world[0][:, joints], world[1][:, joints]) if isinstance(world, tuple) else _split(world[:, joints])[:2]
-        pos = pos * factor
-        local_t, local_q = _locals(parents, pos, quat)
+        if isinstance(world, JointLocals):
+            local_t, local_q = world.translations * factor, world.rotations.copy()
+            local_t[:, 0], local_q[:, 0] = world.root_position * factor, world.root_rotation
+        else:
+            pos, quat = _split(world[:, joints])[:2]
+            local_t, local_q = _locals(parents, pos * factor, quat)
         moving = np.abs(local_t[:, 1:] - rest_t[None, 1:]).max() if len(parents) > 1 else 0.0
         clip = path.stem if len(takes) == 1 else f"{path.stem}@{take}"
-        if local_q.shape[0] > 1 and np.abs(local_q - local_q[:1]).max() < 1e-9 and np.abs(pos - pos[:1]).max() < 1e-9:
+        if local_q.shape[0] > 1 and np.abs(local_q - local_q[:1]).max() < 1e-9 and np.abs(local_t - local_t[:1]).max() < 1e-9:
             warn(f"{path.name}: take {take!r} is static: no joint moves in its {local_q.shape[0]} frames")
         motions.append(
             Motion(
                 name=clip,
                 skeleton=skeleton,
                 frame_time_s=frame_time,
-                root_translation_m=pos[:, 0],
+                root_translation_m=local_t[:, 0],
                 local_rotations_quat_wxyz=local_q,
                 local_translations_m=local_t if moving > 1e-5 else None,
                 source=SourceInfo(
