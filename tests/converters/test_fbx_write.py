@@ -122,3 +122,33 @@ def blender_worst(fbx: Path, motion) -> float:  # type: ignore[no-untyped-def]
         theirs = np.stack((theirs[:, 0], theirs[:, 2], -theirs[:, 1]), axis=1)  # Blender's Z-up to +Y up
         worst = max(worst, float(np.abs(theirs - ours[frame]).max()))
     return worst
+
+
+def renamed(motion):  # type: ignore[no-untyped-def]
+    """The clip with non-English joint names (MMD-style Japanese, with a Cyrillic and an accented one)."""
+    from mocap.pipeline import Skeleton
+
+    skel = motion.skeleton
+    names = tuple(f"骨{i}_左" if i % 3 == 0 else (f"кость{i}" if i % 3 == 1 else f"articulación{i}") for i in range(skel.num_joints))
+    skeleton = Skeleton(
+        names=names,
+        parents=skel.parents,
+        offsets_m=skel.offsets_m,
+        rest_rotations_quat_wxyz=skel.rest_rotations_quat_wxyz,
+        end_site_parents=skel.end_site_parents,
+        end_site_offsets_m=skel.end_site_offsets_m,
+    )
+    return motion.replace(skeleton=skeleton)
+
+
+def test_non_english_joint_names_are_kept(tmp_path: Path) -> None:
+    motion = renamed(first_clip(DATA / "bvh" / "cmu_cgspeed_02_01_walk.bvh"))
+    (back,) = read_fbx(write_fbx(motion, tmp_path / "名前.fbx")[0])
+    assert sorted(back.skeleton.names) == sorted(motion.skeleton.names)
+    assert float(np.abs(by_name(back, motion.skeleton.names) - by_name(motion, motion.skeleton.names)).max()) <= 1e-6
+
+
+@pytest.mark.bpy
+def test_blender_reads_non_english_joint_names(tmp_path: Path) -> None:
+    motion = renamed(first_clip(DATA / "bvh" / "cmu_cgspeed_02_01_walk.bvh"))
+    assert blender_worst(write_fbx(motion, tmp_path / "names.fbx")[0], motion) <= TOLERANCE_M
