@@ -1,15 +1,19 @@
 """Map back: a rig motion (typically the physics result) onto the source's own skeleton.
 
-Mapping the source gave each rig bone an aim ``A_b(t)``, the world rotation that mirrors the
-source's bone exactly (before the rig's joint limits). The rig motion to export has its own world
-rotations ``R_b(t)``; their difference ``C_b = R_b A_b^-1`` is what the physics (or the rig's
-limits) changed. Each source joint mapped to ``b`` turns by it in the world,
-``W_j(t) = C_b(t) W_src_j(t)``, so the source keeps everything the rig cannot represent (a neck
-and a head in one rig bone, the foot's own yaw, several spine joints) and gains what the rig
-did differently. Unmapped joints (fingers, toes, props) and the clavicles keep the source's own
+Mapping the source gave each rig bone a reference world rotation ``M_b(t)``: the mapped rig
+motion, on the rig's joints and within its limits. The rig motion to export has its own world
+rotations ``R_b(t)``; their difference ``C_b = R_b M_b^-1`` is what the physics changed. Each
+source joint mapped to ``b`` turns by it in the world, ``W_j(t) = C_b(t) W_src_j(t)``, so the
+source keeps everything the rig cannot represent (a neck and a head in one rig bone, the foot's
+own yaw, several spine joints, a pose past the rig's limits) and gains what the rig did
+differently. Unmapped joints (fingers, toes, props) and the clavicles keep the source's own
 animation. The root follows the source's, moved by how far the rig's root strays from where
 mapping the source put it, scaled back to the source's size. A rig motion that is the mapping
-itself comes back as the source, up to where the rig's limits clamped it.
+itself comes back as the source exactly.
+
+(The difference was once taken from the rig's aims before the projection onto its joints: then
+what the projection dropped, such as the foot's yaw, was dropped from the source too, and a foot
+came back up to 14 degrees off on the round trip.)
 """
 
 from __future__ import annotations
@@ -42,7 +46,8 @@ def to_source(rig_motion: Motion, source: Motion, mapping: Mapping, rig: Rig, *,
     names = [b.name for b in rig.bones]
     mirrored = retarget(source, mapping, rig, scale_to_source=scale_to_source)
     rig_world = forward_kinematics(rig_motion)[1]
-    change = rot.multiply(rig_world, rot.conjugate(mirrored.aim_world_quat_wxyz))  # C_b, (F, B, 4)
+    reference = forward_kinematics(mirrored.motion)[1]
+    change = rot.multiply(rig_world, rot.conjugate(reference))  # C_b, (F, B, 4)
     owner = {j: names.index(bone) for bone, chain in mapping.chains.items() for j in chain if bone not in _OWN_MOTION}
     source_world = forward_kinematics(source)[1]
     local_src = np.asarray(source.local_rotations_quat_wxyz)

@@ -5,9 +5,11 @@ For every rig bone the source gives a start and an end point per frame (its mapp
 shoulders' left-right line for the trunk and head, the limb's bend-plane normal for the arms, legs,
 hands and feet. The rig bone's world rotation is the one that carries the same two directions of
 the rig's rest pose (a T-pose) onto them, so rest-pose conventions (T, A, arms along X, zero poses)
-do not matter. The root follows the source's hips scaled by the ratio of leg lengths; each leg is
-then solved by two-bone IK so the ankle lands where the source's (scaled) ankle is, in the source's
-knee plane: planted feet stay planted. The whole clip is lifted so the feet do not go through the
+do not matter. The two spine bones split the source's spine in the rig's proportions. The root
+follows the source's hips scaled by the ratio of leg lengths; each leg is then solved by two-bone
+IK, in the source's knee plane, for an ankle where the source's thigh and shin directions put it,
+pulled halfway to the source's (scaled) ankle while the foot is planted: planted feet stay planted
+and bent legs keep their directions when the proportions differ. The whole clip is lifted so the feet do not go through the
 floor, and a foot still below it on some frame is raised on that frame alone. Finally the local
 rotations are projected onto the rig's joints (hinge knees and elbows, universal ankles) and
 clamped to the Table II limits.
@@ -29,7 +31,11 @@ from mocap.pipeline.skeleton import Skeleton
 from .mapping import Mapping
 from .topology import rest_points
 
-__all__ = ["Retargeted", "retarget", "bone_segments"]
+__all__ = ["Retargeted", "retarget", "bone_segments", "PLANTED_FOLLOW"]
+
+#: How far a planted foot's leg follows the source's thigh and shin directions rather than the
+#: source's ankle position (0: the ankle, 1: the directions).
+PLANTED_FOLLOW = 0.5
 
 _LIMBS = (
     ("left_upper_arm", "left_lower_arm"),
@@ -54,14 +60,11 @@ class Retargeted:
         motion: the clip on the rig.
         clamped_frames: rig bone -> frames on which a joint limit clamped it.
         scale: rig size / source size (leg lengths).
-        aim_world_quat_wxyz: ``(F, B, 4)`` the rig bones' world rotations before projection onto
-            the rig's joints and limits (the exact mirror of the source's bone directions).
     """
 
     motion: Motion
     clamped_frames: dict[str, int]
     scale: float
-    aim_world_quat_wxyz: np.ndarray
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -82,8 +85,14 @@ def _frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
     return np.stack((x, y, z), axis=-1)
 
 
-def bone_segments(mapping: Mapping, points: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Source start and end points ``(..., 3)`` of each mapped rig bone, from points ``(..., P, 3)``."""
+def bone_segments(mapping: Mapping, points: np.ndarray, *, spine_ratio: float | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Source start and end points ``(..., 3)`` of each mapped rig bone, from points ``(..., P, 3)``.
+
+    With ``spine_ratio`` (the rig's hip_to_torso length over its torso length), the two spine
+    bones split the source's spine (hips, the joints folded into them, the torso's end) at the
+    point that divides it in the rig's proportions: the rig's chest then lies on the source's
+    spine, and its hips-to-neck line is the source's, whatever their joint counts and lengths.
+    """
     out = {}
     hip = mapping.start("hip")
     for bone, end in mapping.ends.items():
@@ -91,7 +100,44 @@ def bone_segments(mapping: Mapping, points: np.ndarray) -> dict[str, tuple[np.nd
         if start is None:
             continue
         out[bone] = (points[..., start, :], points[..., list(end), :].mean(axis=-2))
+    if spine_ratio is not None and hip is not None and "hip_to_torso" in out and "torso" in out:
+        inner = [j for bone in ("hip_to_torso", "torso") for j in mapping.chains.get(bone, ()) if j != hip]
+        polyline = np.concatenate((points[..., [hip, *inner], :], out["torso"][1][..., None, :]), axis=-2)
+        split = _split_point(polyline, spine_ratio)
+        out["hip_to_torso"] = (out["hip_to_torso"][0], split)
+        out["torso"] = (split, out["torso"][1])
     return out
+
+
+def _split_point(polyline: np.ndarray, ratio: float) -> np.ndarray:
+    """The point P ``(..., 3)`` on each polyline ``(..., K, 3)`` with |P - first| = ratio |last - P|."""
+    steps = np.linalg.norm(np.diff(polyline, axis=-2), axis=-1)  # (..., K-1)
+    along = np.concatenate((np.zeros(steps.shape[:-1] + (1,)), np.cumsum(steps, axis=-1)), axis=-1)
+    first, last = polyline[..., 0, :], polyline[..., -1, :]
+
+    def point(s: np.ndarray) -> np.ndarray:
+        k = np.clip(np.sum(along[..., 1:-1] < s[..., None], axis=-1), 0, steps.shape[-1] - 1)
+        a = np.take_along_axis(polyline, k[..., None, None], axis=-2)[..., 0, :]
+        b = np.take_along_axis(polyline, (k + 1)[..., None, None], axis=-2)[..., 0, :]
+        s0 = np.take_along_axis(along, k[..., None], axis=-1)[..., 0]
+        length = np.take_along_axis(steps, k[..., None], axis=-1)[..., 0]
+        u = np.clip((s - s0) / np.maximum(length, 1e-12), 0.0, 1.0)
+        return a + u[..., None] * (b - a)
+
+    low, high = np.zeros(along.shape[:-1]), along[..., -1].copy()
+    for _ in range(40):  # bisection: |P - first| - ratio |last - P| grows along the spine
+        mid = 0.5 * (low + high)
+        p = point(mid)
+        above = np.linalg.norm(p - first, axis=-1) > ratio * np.linalg.norm(last - p, axis=-1)
+        high = np.where(above, mid, high)
+        low = np.where(above, low, mid)
+    return point(0.5 * (low + high))
+
+
+def _spine_ratio(rest: dict[str, tuple[np.ndarray, np.ndarray]]) -> float:
+    """The rig's hip_to_torso length over its torso length."""
+    h2t, torso = (float(np.linalg.norm(rest[b][1] - rest[b][0])) for b in ("hip_to_torso", "torso"))
+    return h2t / max(torso, 1e-9)
 
 
 def _rig_segments(rig: Rig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -131,10 +177,11 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
     index = {n: i for i, n in enumerate(names)}
     points = world_positions(source)  # (F, P, 3)
     frames = points.shape[0]
-    src = bone_segments(mapping, points)
     rest = _rig_segments(rig)
+    spine_ratio = _spine_ratio(rest)
+    src = bone_segments(mapping, points, spine_ratio=spine_ratio)
     rig_leg = sum(float(np.linalg.norm(rest[b][1] - rest[b][0])) for b in ("left_upper_leg", "left_lower_leg"))
-    src_rest = bone_segments(mapping, rest_points(source.skeleton))
+    src_rest = bone_segments(mapping, rest_points(source.skeleton), spine_ratio=spine_ratio)
     src_leg = sum(float(np.linalg.norm(src_rest[b][1] - src_rest[b][0])) for b in ("left_upper_leg", "left_lower_leg"))
     ratio = rig_leg / max(src_leg, 1e-9)
     offsets = np.array([b.offset_m for b in rig.bones])
@@ -242,6 +289,16 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         hip_joint = root + np.einsum("fij,j->fi", world[:, index["hip"]], offsets[index[upper]])
         l1 = float(np.linalg.norm(offsets[index[lower]]))
         l2 = float(np.linalg.norm(offsets[index[f"{side}_foot"]]))
+        # The ankle the legs reach for: where the source's thigh and shin directions put it on the
+        # rig's legs, and on planted frames halfway to where the (scaled) source's ankle is. With
+        # other leg proportions the two differ most where the knee bends most (a kneel, a squat):
+        # aiming at the source's ankle alone bent the rig's thigh 30 degrees off the source's there,
+        # aiming at its directions alone let planted feet slide.
+        u, l = direction(upper), direction(lower)
+        if u is not None and l is not None:
+            follow = hip_joint + l1 * _unit(u) + l2 * _unit(l)
+            w = 1.0 - (1.0 - PLANTED_FOLLOW) * _eased(planted[side], max(1, int(round(0.1 / dt))))
+            ankles[side] = ankles[side] + w[:, None] * (follow - ankles[side])
         thigh, shin = _two_bone(hip_joint, ankles[side], normals[upper], l1, l2)
         n_rest = _bend_reference(rig, rest, upper, lower)
         world[:, index[upper]] = _frame(thigh, normals[upper]) @ _frame(rest[upper][1] - rest[upper][0], n_rest).T
@@ -310,7 +367,7 @@ def retarget(source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: boo
         local_rotations_quat_wxyz=rot.normalize(projected),
         source=source.source.on_new_skeleton(mapped_from=source.skeleton.names[0]),
     )
-    return Retargeted(motion=motion, clamped_frames=clamped, scale=ratio, aim_world_quat_wxyz=world_q)
+    return Retargeted(motion=motion, clamped_frames=clamped, scale=ratio)
 
 
 def _tilt_pelvis(rig: Rig, world: np.ndarray, index: dict[str, int]) -> np.ndarray:

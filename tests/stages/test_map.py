@@ -109,7 +109,7 @@ def _angles(report: dict) -> tuple[float, float]:  # type: ignore[type-arg]
     return d["mean"], d["p95"]
 
 
-@pytest.mark.parametrize("name", [n for n in sorted(EXPECTED) if n != "mocapbank_sit_stand.bvh"])
+@pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_bone_directions_follow_the_source(corpus: dict[str, Motion], name: str) -> None:
     _, report = _map(corpus[name])
     mean, p95 = _angles(report)
@@ -228,7 +228,6 @@ def test_source_to_rig_to_source_keeps_the_bone_directions(round_trip: Path, nam
     b = world_positions(back)
     assert a.shape == b.shape
     skeleton = original.skeleton
-    feet = {skeleton.index(report["mapped"][f"{side}_foot"][0]) for side in ("left", "right")}
     means = []
     for j in range(1, skeleton.num_joints):
         parent = skeleton.parents[j]
@@ -238,10 +237,9 @@ def test_source_to_rig_to_source_keeps_the_bone_directions(round_trip: Path, nam
         cos = np.sum(da * db, axis=-1) / (np.linalg.norm(da, axis=-1) * np.linalg.norm(db, axis=-1))
         mean = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
         means.append(mean)
-        beyond = name == "mocapbank_sit_stand.bvh" and skeleton.names[parent] in ("LeftHip", "RightHip", "LeftKnee", "RightKnee")
-        if parent not in feet and not beyond:  # the rig's ankle has no yaw: a toe follows the rig's foot (README)
-            assert mean <= 5.0, (skeleton.names[parent], skeleton.names[j], mean)
-    assert float(np.mean(means)) <= 2.0  # mocapbank's legs, past the rig's hip flexion, included
+        # What the rig cannot represent (a foot's yaw, a pose past its limits) comes back from the
+        # source, so a mapping that nothing changed comes back as it was, every bone.
+        assert mean <= 0.05, (skeleton.names[parent], skeleton.names[j], mean)
     np.testing.assert_allclose(b[:, 0], a[:, 0], atol=1e-4)  # the root comes back where it was
 
 

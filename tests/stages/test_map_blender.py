@@ -27,8 +27,6 @@ SEGMENTS = {
     "right_upper_leg": ("right_upper_leg", "right_lower_leg"),
     "right_lower_leg": ("right_lower_leg", "right_foot"),
 }
-# Past the rig's joint ranges (145 degrees of hip flexion): clamped by design, see stages/map/README.md.
-BEYOND_THE_RIG = {"mocapbank_sit_stand.bvh"}
 
 
 def blender_points(path: Path, heads: list[str], tails: list[str], fps: float = 0.0, frames: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -109,8 +107,4 @@ def test_blender_sees_the_rig_follow_the_source(path: Path, mapped: Path) -> Non
     every = np.concatenate(angles)
     mean, p95 = float(every.mean()), float(np.percentile(every, 95))
     print(f"{path.name}: mean {mean:.2f} deg, p95 {p95:.2f} deg")
-    if path.name in BEYOND_THE_RIG:
-        assert report["clamped_frames"], "a source past the rig's limits must report its clamped frames"
-        assert mean <= 8.0
-    else:
-        assert mean <= 3.0 and p95 <= 8.0, (mean, p95)
+    assert mean <= 3.0 and p95 <= 8.0, (mean, p95)
