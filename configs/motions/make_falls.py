@@ -56,7 +56,7 @@ def unit(*v: float) -> np.ndarray:
 # its left is +X). Arms rest along +-X, legs along -Y.
 POSES = {
     "front": {
-        "torso": about("x", 18.0), "neck": about("x", -25.0),
+        "torso": about("x", 18.0), "neck": about("x", -45.0),
         "left_upper_arm": unit(0.25, -0.30, 0.92), "left_lower_arm": unit(0.18, -0.45, 0.87),
         "right_upper_arm": unit(-0.25, -0.30, 0.92), "right_lower_arm": unit(-0.18, -0.45, 0.87),
         "left_upper_leg": unit(0.02, -0.86, 0.50), "left_lower_leg": unit(0.0, -0.92, -0.38),
@@ -113,7 +113,9 @@ HANG = {"left": about("z", -82.0), "right": about("z", 82.0)}  # the walk's hang
 def world_rotations(names: tuple[str, ...], pose: dict[str, np.ndarray], elbow_yield: float) -> np.ndarray:
     """World rotation of every bone in the braced pose."""
     world = {n: np.array([1.0, 0, 0, 0]) for n in names}
-    world["hip_to_torso"] = rot.from_axis_angle(np.array([1.0, 0, 0]), np.array(0.0))
+    # The trunk's lean is shared by the lower back (55 %) and the chest, within both joints' limits
+    # (0.6 and 0.5 rad of flexion): a 60-degree lean is more than either joint alone can take.
+    world["hip_to_torso"] = slerp(np.array([1.0, 0, 0, 0]), pose["torso"], 0.55)
     world["torso"] = pose["torso"]
     world["neck"] = rot.multiply(pose["torso"], pose["neck"])
     for side in ("left", "right"):

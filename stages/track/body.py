@@ -33,7 +33,11 @@ _ARMATURE_MIN = 0.002  # kg m^2
 _MAX_TIMESTEP = 0.005  # s: the largest physics step the servos are sized for
 _FRICTION = (1.0, 0.005, 0.0001)
 _SOLREF = (0.01, 1.0)  # stiff contacts: millimetres of penetration under body weight
-_SOLIMP = (0.98, 0.995, 0.0005, 0.5, 2.0)  # a narrow transition: under 5 mm of sole penetration on the walk
+_SOLIMP = (0.98, 0.995, 0.0005, 0.5, 2.0)  # a narrow transition, for little sole penetration
+# Contacts with the ground engage this far above it, so that the soft contact's give at a heel
+# strike is mostly taken before the sole reaches the floor (5.9 mm of penetration on the walk
+# without it, 4.4 with it).
+_GROUND_MARGIN_M = 0.002
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,7 @@ def build_character(rig: Rig, *, timestep_s: float, ground_friction: float = 1.0
     spec.compiler.degree = False
     ground = spec.worldbody.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1],
                                      friction=[ground_friction, 0.005, 0.0001], rgba=[0.6, 0.6, 0.55, 1])
+    ground.margin = _GROUND_MARGIN_M
     del ground
     spec.worldbody.add_light(pos=[0, 0, 4], dir=[0, 0, -1])
     bodies: dict[str, mujoco.MjsBody] = {}

@@ -187,7 +187,7 @@ def test_strong_push_falls_the_way_it_was_pushed(walk, direction: str) -> None: 
         assert arms and min(arms) < contacts.get("neck", float("inf"))
 
 
-@pytest.mark.parametrize("direction", ["front", "left"])
+@pytest.mark.parametrize("direction", ["front", "left", "right"])
 def test_tracked_fall_protects_the_head_better_than_a_ragdoll(walk, direction: str) -> None:  # type: ignore[no-untyped-def]
     # Where and how fast the head lands is chaotic in the moment of the push, so the same push is
     # given at seven moments of the walk, and the braced fall must beat the ragdoll on each but at
