@@ -13,9 +13,12 @@ $(VENV)/.base: $(SOURCES)
 	$(PY) -m pip install --quiet -e .
 	@touch $@
 
-# Test dependencies, including Blender's bpy (about 370 MB) as an independent BVH oracle.
+# Test dependencies: Blender's bpy (about 370 MB) as an independent oracle of every format, and
+# the Khronos glTF Validator (npm) for the glTF writer.
+GLTF_VALIDATOR := gltf-validator@2.0.0-dev.3.10
 $(VENV)/.test: $(VENV)/.base
 	$(PY) -m pip install --quiet -e ".[test,oracle]"
+	mkdir -p $(VENV)/node && npm install --prefix $(VENV)/node --silent --no-audit --no-fund $(GLTF_VALIDATOR)
 	@touch $@
 
 $(VENV)/.bench: $(VENV)/.base

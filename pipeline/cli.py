@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mocap",
         description="Motion-capture pipeline: read BVH, FBX and glTF, map any humanoid onto the 18-bone rig "
-                    "(map), re-simulate it in MuJoCo (track) and write BVH and FBX, with plug-in stages and a "
+                    "(map), re-simulate it in MuJoCo (track) and write BVH, FBX, glTF and USD, with plug-in stages and a "
                     "content-addressed cache.",
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
