@@ -3,11 +3,12 @@ animation as a clip.
 
 What is read
     The first skin's joints, and the nodes between them (a joint's parent is its nearest joint
-    ancestor); the root joint's ancestors (CesiumMan's Z-up-to-Y-up matrix) move the root.
+    ancestor); a file without a skin, the nodes its animations move and those between them; the root joint's ancestors (CesiumMan's Z-up-to-Y-up matrix) move the root.
     Joints without a name are called ``joint<node index>``. Each animation is a clip
     (``<file>@<animation>`` when there are several), sampled at ``stages.import.fps`` or, by
     default, at the rate of its keys but at least 24 fps (RiggedFigure has two keys per channel);
-    LINEAR, STEP and CUBICSPLINE samplers. glTF is meters and
+    LINEAR, STEP and CUBICSPLINE samplers. The skinned mesh, its materials and their base colour
+    images are kept (:mod:`.gltf_mesh`). glTF is meters and
     +Y up by definition; a skeleton whose height says otherwise (the Fox, about 79 units tall) is
     read in the unit that makes it plausible, with a warning.
 
@@ -30,6 +31,7 @@ from mocap.pipeline.errors import InputError
 from mocap.pipeline.formats import Format, ReadOptions, Warn
 from mocap.pipeline.motion import Motion
 
+from .gltf_mesh import skinned_mesh
 from .world_pose import SampledScene, motions_from_world
 
 __all__ = ["GLTF", "read_gltf"]
@@ -167,16 +169,40 @@ def _sample(times: np.ndarray, keys: np.ndarray, values: np.ndarray, mode: str, 
     return a * (1 - u) + b * u
 
 
+def _animated_hierarchy(gl: _File, parent_of: dict[int, int]) -> list[int]:
+    """The nodes animation channels move, with every node between them and their common ancestor,
+    in file order; empty when nothing is animated."""
+    targets = {int(c["target"]["node"]) for a in gl.array("animations") for c in a.get("channels", []) if "node" in c.get("target", {})}
+    if not targets:
+        return []
+    chains = []
+    for node in targets:
+        chain, up = [node], parent_of.get(node)
+        while up is not None:
+            chain.append(up)
+            up = parent_of.get(up)
+        chains.append(chain[::-1])  # root first
+    common = 0
+    while all(len(c) > common for c in chains) and len({c[common] for c in chains}) == 1:
+        common += 1
+    top = max(common - 1, 0)  # the deepest node every chain passes through
+    keep = {n for c in chains for n in c[top:]}
+    return sorted(keep)
+
+
 def read_gltf(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lambda _: None) -> list[Motion]:
     """Read a glTF 2.0 file into one clip per animation, in meters, +Y up."""
     path = Path(path)
     gl = _File(path)
     nodes = gl.array("nodes")
     skins = gl.array("skins")
-    if not skins or not skins[0].get("joints"):
-        raise InputError(path, "has no skin (no skeleton); mocap reads skeletal animation")
     parent_of = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
-    joint_nodes = [int(j) for j in skins[0]["joints"]]
+    if skins and skins[0].get("joints"):
+        joint_nodes = [int(j) for j in skins[0]["joints"]]
+    else:  # no skin: the animated nodes and the nodes between them make the skeleton
+        joint_nodes = _animated_hierarchy(gl, parent_of)
+        if not joint_nodes:
+            raise InputError(path, "has no skin and no animated nodes; mocap reads skeletal animation")
     joint_set = set(joint_nodes)
 
     def joint_parent(n: int) -> int | None:
@@ -271,7 +297,14 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lam
         declared_unit_m=1.0,
         up="y",
     )
-    return motions_from_world(path, data, "gltf", options, warn)
+    motions = motions_from_world(path, data, "gltf", options, warn)
+    if options.mesh:
+        mesh = skinned_mesh(gl, {n: motions[0].skeleton.names[i] for i, n in enumerate(order)})
+        if mesh is not None:
+            factor = motions[0].source.meters_per_unit
+            mesh = mesh if factor == 1.0 else mesh.scaled(factor)
+            motions = [m.replace(mesh=mesh) for m in motions]
+    return motions
 
 
 GLTF = Format(

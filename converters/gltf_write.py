@@ -5,8 +5,9 @@ What is written
     of them with inverse bind matrices, a skinned mesh on a node of its own, and one animation with
     a rotation channel per joint and a translation channel for the root and any joint whose
     translation moves, sampled at every frame (LINEAR). The mesh is the motion's own (a skinned
-    mesh read with the source, on its own skeleton) or, for a skeleton without one, a body of
-    capsules (:mod:`.capsules`; the rig's collision radii on the rig).
+    mesh read with the source, on its own skeleton, with its base colour textures) or, for a
+    skeleton without one, a body of capsules (:mod:`.capsules`; the rig's collision radii on the
+    rig).
 
 Values
     glTF is meters, +Y up and front +Z by definition, which is mocap's frame: positions go out as
@@ -49,6 +50,13 @@ class _Buffer:
         self.data = bytearray()
         self.views: list[dict[str, Any]] = []
         self.accessors: list[dict[str, Any]] = []
+
+    def add_bytes(self, data: bytes) -> int:
+        """A buffer view holding ``data`` as it is (an image file); returns the view's index."""
+        self.data.extend(b"\x00" * (-len(self.data) % 4))
+        self.views.append({"buffer": 0, "byteOffset": len(self.data), "byteLength": len(data)})
+        self.data.extend(data)
+        return len(self.views) - 1
 
     def add(self, array: np.ndarray, kind: str, component: int, *, target: int | None = None, bounds: bool = False) -> int:
         raw = np.ascontiguousarray(array).tobytes()
@@ -189,6 +197,16 @@ def _document(motion: Motion, warn: Warn, options: WriteOptions) -> tuple[dict[s
             samplers.append({"input": time_accessor, "output": output, "interpolation": "LINEAR"})
             channels.append({"sampler": len(samplers) - 1, "target": {"node": j, "path": path}})
 
+    images = [{"bufferView": buffer.add_bytes(data), "mimeType": kind} for data, kind in zip(mesh.images, mesh.image_types)]
+    material_entries = []
+    for m, name in enumerate(materials):
+        pbr: dict[str, Any] = {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}
+        image = mesh.material_images[m] if m < len(mesh.material_images) else -1
+        if image >= 0:
+            pbr["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
+            pbr["baseColorTexture"] = {"index": image}
+        material_entries.append({"name": name, "pbrMetallicRoughness": pbr})
+
     document = {
         "asset": {"version": "2.0", "generator": "mocap"},
         "scene": 0,
@@ -196,12 +214,14 @@ def _document(motion: Motion, warn: Warn, options: WriteOptions) -> tuple[dict[s
         "nodes": nodes,
         "skins": [{"name": skel.names[0], "joints": list(range(joints)), "skeleton": 0, "inverseBindMatrices": ibm}],
         "meshes": [{"name": mesh.name, "primitives": primitives}],
-        "materials": [{"name": name, "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}} for name in materials],
+        "materials": material_entries,
         "animations": [{"name": motion.name, "samplers": samplers, "channels": channels}],
         "accessors": buffer.accessors,
         "bufferViews": buffer.views,
         "buffers": [{"byteLength": len(buffer.data)}],
     }
+    if images:
+        document.update(images=images, textures=[{"source": k, "sampler": 0} for k in range(len(images))], samplers=[{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}])
     return document, bytes(buffer.data)
 
 

@@ -151,7 +151,15 @@ def _encode_motion(motion: Motion, prefix: str, meta: dict[str, Any], arrays: di
         arrays[prefix + "local_translations_m"] = motion.local_translations_m
     mesh = motion.mesh
     if mesh is not None:
-        meta["mesh"] = {"name": mesh.name, "materials": list(mesh.materials), "skin_joints": list(mesh.skin_joints), "normals": mesh.normals is not None, "uvs": mesh.uvs is not None}
+        meta["mesh"] = {
+            "name": mesh.name,
+            "materials": list(mesh.materials),
+            "skin_joints": list(mesh.skin_joints),
+            "image_types": list(mesh.image_types),
+            "material_images": list(mesh.material_images),
+        }
+        for k, image in enumerate(mesh.images):
+            files[f"{prefix}mesh_image{k}"] = image
         for key in _MESH_ARRAYS:
             value = getattr(mesh, key)
             if value is not None:
@@ -175,16 +183,25 @@ def _decode_motion(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np
         local_rotations_quat_wxyz=arrays[prefix + "local_rotations_quat_wxyz"],
         local_translations_m=arrays.get(prefix + "local_translations_m") if meta.get("has_translations") else None,
         source=SourceInfo.from_json(meta["source"]),
-        mesh=_decode_mesh(prefix, meta["mesh"], arrays) if meta.get("mesh") else None,
+        mesh=_decode_mesh(prefix, meta["mesh"], arrays, files) if meta.get("mesh") else None,
     )
 
 
 _MESH_ARRAYS = ("positions_m", "face_sizes", "corner_vertices", "normals", "uvs", "face_materials", "bind_world", "weight_joint", "weight_vertex", "weight_value")
 
 
-def _decode_mesh(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> SkinnedMesh:
+def _decode_mesh(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> SkinnedMesh:
     values = {key: arrays.get(prefix + "mesh_" + key) for key in _MESH_ARRAYS}
-    return SkinnedMesh(name=str(meta["name"]), materials=tuple(meta["materials"]), skin_joints=tuple(meta["skin_joints"]), **values)
+    types = tuple(meta.get("image_types", ()))
+    return SkinnedMesh(
+        name=str(meta["name"]),
+        materials=tuple(meta["materials"]),
+        skin_joints=tuple(meta["skin_joints"]),
+        images=tuple(files[f"{prefix}mesh_image{k}"] for k in range(len(types))),
+        image_types=types,
+        material_images=tuple(meta.get("material_images", ())),
+        **values,
+    )
 
 
 def _encode_clips(clips: Clips, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:

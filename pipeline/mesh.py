@@ -49,6 +49,12 @@ class SkinnedMesh:
         weight_joint: ``(N,)`` index into ``skin_joints`` of each influence.
         weight_vertex: ``(N,)`` vertex of each influence.
         weight_value: ``(N,)`` weight of each influence.
+        images: texture images as their files' bytes (PNG, JPEG), when the source had them.
+        image_types: each image's MIME type (``image/png``).
+        material_images: per material, the index of its base colour image, or -1.
+
+    Texture coordinates have their origin at the bottom left (FBX's and USD's ``st``); glTF's top-left
+    origin is converted at its reader and writer.
     """
 
     name: str
@@ -64,6 +70,9 @@ class SkinnedMesh:
     weight_joint: np.ndarray | None = None
     weight_vertex: np.ndarray | None = None
     weight_value: FloatArray | None = None
+    images: tuple[bytes, ...] = ()
+    image_types: tuple[str, ...] = ()
+    material_images: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         what = f"mesh {self.name!r}"
@@ -97,6 +106,15 @@ class SkinnedMesh:
         object.__setattr__(self, "weight_joint", joint)
         object.__setattr__(self, "weight_vertex", vertex)
         object.__setattr__(self, "weight_value", value)
+        images, types = tuple(bytes(i) for i in self.images), tuple(self.image_types)
+        if len(types) != len(images):
+            raise MotionError(f"{what}: {len(images)} images but {len(types)} image types")
+        material_images = tuple(int(i) for i in self.material_images) or (-1,) * len(self.materials)
+        if len(material_images) != len(self.materials) or any(not -1 <= i < len(images) for i in material_images):
+            raise MotionError(f"{what}: material_images must give each of the {len(self.materials)} materials an image index or -1")
+        object.__setattr__(self, "images", images)
+        object.__setattr__(self, "image_types", types)
+        object.__setattr__(self, "material_images", material_images)
 
     @property
     def num_vertices(self) -> int:

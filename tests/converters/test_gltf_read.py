@@ -141,3 +141,61 @@ def test_blender_agrees_with_our_gltf_reader(path: Path) -> None:
         worst = max(worst, float(np.abs(theirs - ours[frame]).max()))
     print(f"{path.name}: largest difference {worst * 1e6:.2f} um over {motion.num_frames} frames")
     assert worst <= 1e-4
+
+
+def test_an_image_outside_the_files_folder_is_never_read(tmp_path: Path) -> None:
+    import shutil
+
+    (tmp_path / "secret.png").write_bytes(b"\x89PNG not yours")
+    inner = tmp_path / "inner"
+    shutil.copytree(GLTF_DIR / "CesiumMan_gltf", inner)
+    doc = json.loads((inner / "CesiumMan.gltf").read_text())
+    doc["images"][0] = {"uri": "../secret.png"}
+    (inner / "CesiumMan.gltf").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"images\[0\] points outside its folder \('\.\./secret\.png'\); refused"):
+        read_gltf(inner / "CesiumMan.gltf")
+
+
+@pytest.mark.parametrize("name", ["CesiumMan.glb", "CesiumMan_gltf/CesiumMan.gltf", "Fox/Fox.gltf"])
+def test_the_skinned_mesh_and_its_texture_are_kept(name: str) -> None:
+    (motion,) = read_gltf(GLTF_DIR / name)[:1]
+    mesh = motion.mesh
+    image = (GLTF_DIR / "CesiumMan_gltf" / "CesiumMan.jpg").read_bytes() if "Cesium" in name else (GLTF_DIR / "Fox" / "Texture.png").read_bytes()
+    assert mesh is not None and mesh.images == (image,) and mesh.material_images == (0,)
+    assert mesh.image_types == (("image/jpeg",) if "Cesium" in name else ("image/png",))
+    weights = np.bincount(mesh.weight_vertex, weights=mesh.weight_value, minlength=mesh.num_vertices)
+    assert weights.min() > 0.1  # every vertex bound (CesiumMan's weights sum to 0.18-1.0; skinning divides by the sum)
+    assert (mesh.num_vertices, len(mesh.face_sizes)) == ((3273, 4672) if "Cesium" in name else (1728, 576))
+
+
+def test_without_a_skin_the_animated_nodes_are_the_skeleton(tmp_path: Path) -> None:
+    # RiggedSimple with its skin and mesh taken out: the nodes its animation moves remain.
+    document, blob = _glb_parts((GLTF_DIR / "RiggedSimple.glb").read_bytes())
+    skinned = read_gltf(GLTF_DIR / "RiggedSimple.glb")[0]
+    document.pop("skins")
+    document["nodes"] = [{k: v for k, v in n.items() if k not in ("skin", "mesh")} for n in document["nodes"]]
+    (motion,) = read_gltf(_glb(tmp_path / "unskinned.glb", document, blob))
+    assert motion.mesh is None and motion.num_frames == skinned.num_frames
+    assert set(skinned.skeleton.names) <= set(motion.skeleton.names)  # the same unnamed nodes, joint<index>
+    names = skinned.skeleton.names
+    ours = world_positions(motion)[:, [motion.skeleton.index(n) for n in names]]
+    assert float(np.abs(ours - world_positions(skinned)[:, : len(names)]).max()) <= 1e-9
+
+
+def _glb_parts(data: bytes) -> tuple[dict, bytes]:
+    import struct
+
+    length = struct.unpack_from("<I", data, 12)[0]
+    document = json.loads(data[20 : 20 + length])
+    binary = data[20 + length + 8 :]
+    return document, binary
+
+
+def _glb(path: Path, document: dict, binary: bytes) -> Path:
+    import struct
+
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    binary += b"\x00" * (-len(binary) % 4)
+    path.write_bytes(b"glTF" + struct.pack("<II", 2, 28 + len(text) + len(binary)) + struct.pack("<I", len(text)) + b"JSON" + text + struct.pack("<I", len(binary)) + b"BIN\x00" + binary)
+    return path

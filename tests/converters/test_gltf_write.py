@@ -130,16 +130,8 @@ def test_blender_skins_the_kenney_glb_as_we_do(tmp_path: Path) -> None:
     source = _vertices(motion.mesh)[0]  # the source vertex of each glTF vertex
     assert len(obj.data.vertices) == len(source)
     ours = skinned_vertices(motion)
-    start = int(armature.animation_data.action.frame_range[0])
-    worst = 0.0
-    for frame in range(motion.num_frames):
-        bpy.context.scene.frame_set(start + frame)
-        evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        mesh = evaluated.to_mesh()
-        co = np.array([tuple(evaluated.matrix_world @ v.co) for v in mesh.vertices])
-        evaluated.to_mesh_clear()
-        theirs = np.stack((co[:, 0], co[:, 2], -co[:, 1]), axis=1)
-        worst = max(worst, float(np.abs(theirs - ours[frame][source]).max()))
+    theirs = blender_skinned(obj, armature, motion.num_frames)
+    worst = float(np.abs(theirs - ours[:, source]).max())
     print(f"Kenney GLB: Blender's skinning is {worst * 1e6:.2f} um from ours")
     assert float(np.ptp(ours, axis=0).max()) > 0.5 and worst <= TOLERANCE_M
 
@@ -152,3 +144,62 @@ def blender_import(path: Path, fps: float):  # type: ignore[no-untyped-def]
     bpy.context.scene.render.fps = int(round(fps))  # the importer places keys on the scene's frames
     bpy.ops.import_scene.gltf(filepath=str(path))
     return next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
+
+
+CESIUM = DATA / "gltf" / "CesiumMan.glb"
+
+
+def test_cesiumman_on_its_own_skeleton_comes_back_textured_with_the_new_motion(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = run_cli("run", CESIUM, "-o", out, "--no-cache", "--set", 'stages.export.formats=["glb"]', "--set", "stages.export.skeleton=source")
+    assert result.returncode == 0, result.stderr
+    written = out / CESIUM.stem / f"{CESIUM.stem}.glb"
+    report = validate(written)
+    assert report["issues"]["numErrors"] == 0 and report["info"]["hasTextures"] and report["info"]["hasSkins"]
+    (back,) = read_gltf(written)
+    (original,) = read_gltf(CESIUM)
+    assert back.mesh.images == original.mesh.images and back.mesh.num_vertices == original.mesh.num_vertices
+    assert float(np.abs(back.mesh.uvs - original.mesh.uvs).max()) <= 1e-6
+    names = original.skeleton.names
+    moved = float(np.abs(joints_by_name(back, names) - joints_by_name(original, names)).max())
+    assert moved > 0.005  # the simulated motion, not the source's
+    assert json.loads((out / CESIUM.stem / "report.json").read_text())["tracking"]["fall"] is None
+
+
+@pytest.mark.bpy
+@pytest.mark.parametrize("written", [False, True], ids=["original", "pipeline"])
+def test_blender_skins_cesiumman_as_we_do_and_shows_its_texture(written: bool, tmp_path: Path) -> None:
+    import bpy
+
+    path = CESIUM
+    if written:
+        out = tmp_path / "out"
+        assert run_cli("run", CESIUM, "-o", out, "--no-cache", "--set", 'stages.export.formats=["glb"]', "--set", "stages.export.skeleton=source").returncode == 0
+        path = out / CESIUM.stem / f"{CESIUM.stem}.glb"
+    (motion,) = read_gltf(path)
+    armature = blender_import(path, motion.fps)
+    (obj,) = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.name == motion.mesh.name]
+    textures = [n for m in obj.data.materials for n in m.node_tree.nodes if n.type == "TEX_IMAGE" and n.image is not None]
+    assert textures and tuple(textures[0].image.size) == (1024, 1024)  # CesiumMan.jpg, decoded by Blender
+    ours = skinned_vertices(motion)
+    theirs = blender_skinned(obj, armature, motion.num_frames)
+    assert theirs.shape == ours.shape
+    worst = float(np.abs(theirs - ours).max())
+    print(f"CesiumMan ({'pipeline' if written else 'original'}): Blender's skinning is {worst * 1e6:.2f} um from ours")
+    assert worst <= TOLERANCE_M
+
+
+def blender_skinned(obj, armature, frames: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """World vertices ``(F, V, 3)`` of Blender's skinned ``obj`` on each frame of the take, +Y up."""
+    import bpy
+
+    start = int(armature.animation_data.action.frame_range[0])
+    out = []
+    for frame in range(frames):
+        bpy.context.scene.frame_set(start + frame)
+        evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        mesh = evaluated.to_mesh()
+        co = np.array([tuple(evaluated.matrix_world @ v.co) for v in mesh.vertices])
+        evaluated.to_mesh_clear()
+        out.append(np.stack((co[:, 0], co[:, 2], -co[:, 1]), axis=1))
+    return np.array(out)
