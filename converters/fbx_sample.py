@@ -33,13 +33,13 @@ def _keys(keys: Any, width: int, times: np.ndarray) -> tuple[np.ndarray, np.ndar
     """Key times ``(K,)`` and values ``(K, width)`` of a baked key list (ufbx's Vec3 and Quat
     values are tuples, x y z [w]: read flat, without a Python object per component). A list with a
     key on every frame (what the bake resamples to) takes the frame times without reading its own."""
-    items = list(keys)
-    values = np.fromiter(chain.from_iterable(map(_VALUE, items)), dtype=np.float64, count=width * len(items))
-    on_grid = len(items) == len(times) > 1 and abs(items[0].time - times[0]) < 1e-9 and abs(items[-1].time - times[-1]) < 1e-9
-    if on_grid and np.allclose(np.fromiter(map(_KEY_TIME, items[:: max(1, len(items) // 16)]), dtype=np.float64), times[:: max(1, len(items) // 16)], rtol=0.0, atol=1e-9):
-        return times, values.reshape(-1, width)
-    key_times = np.fromiter(map(_KEY_TIME, items), dtype=np.float64, count=len(items))
-    return key_times, values.reshape(-1, width)
+    count = len(keys)
+    values = np.fromiter(chain.from_iterable(map(_VALUE, keys)), dtype=np.float64, count=width * count).reshape(-1, width)
+    if count == len(times) > 1:
+        probe = list(range(0, count, max(1, count // 16))) + [count - 1]
+        if np.allclose([keys[i].time for i in probe], times[probe], rtol=0.0, atol=1e-9):
+            return times, values
+    return np.fromiter(map(_KEY_TIME, keys), dtype=np.float64, count=count), values
 
 
 def _vec3_keys(keys: Any, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
