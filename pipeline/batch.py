@@ -6,6 +6,7 @@ in its report.json and in OUT/summary.json, and the batch goes on.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -22,7 +23,7 @@ from .errors import UsageError
 from .registry import readable_extensions
 from .runner import ClipResult, results_from_json, run_input
 
-__all__ = ["collect_inputs", "assign_labels", "BatchResult", "run_batch"]
+__all__ = ["collect_inputs", "assign_labels", "shard_of", "summary_name", "BatchResult", "run_batch"]
 
 
 def collect_inputs(items: Sequence[str | Path]) -> list[Path]:
@@ -67,6 +68,17 @@ def assign_labels(paths: Sequence[Path]) -> list[str]:
         seen[label] = seen.get(label, 0) + 1
         out.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
     return out
+
+
+def shard_of(label: str, count: int) -> int:
+    """The shard (0-based, of ``count``) an input belongs to, from a hash of its output label: the
+    same on every machine that sees the same input tree, whatever the folder is mounted as."""
+    return int.from_bytes(hashlib.sha256(label.encode("utf-8")).digest()[:8], "big") % count
+
+
+def summary_name(shard: tuple[int, int] | None) -> str:
+    """``summary.json``, or ``summary-shard-I-of-N.json`` for one shard of a run."""
+    return "summary.json" if shard is None else f"summary-shard-{shard[0]}-of-{shard[1]}.json"
 
 
 @dataclass
@@ -119,6 +131,49 @@ def _worker(
     return json.dumps([r.to_json() for r in results])
 
 
+def _run_parallel(
+    arguments: list[tuple[Any, ...]],
+    labels: list[str],
+    inputs: Sequence[Path],
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    on_result: Callable[[ClipResult], None],
+) -> list[ClipResult]:
+    """One task per input on a process pool or a Dask cluster; results in input order."""
+    order = {label: i for i, label in enumerate(labels)}
+    gathered: list[tuple[int, ClipResult]] = []
+
+    def take(label: str, path: Path, outcome: Callable[[], str]) -> None:
+        try:
+            results = results_from_json(json.loads(outcome()))
+        except Exception as exc:  # a worker that died for good: that input failed, the batch goes on
+            results = [ClipResult(clip=label, input=str(path), status="failed", stage="worker", reason=f"worker failed: {type(exc).__name__}: {exc}")]
+        for result in results:
+            gathered.append((order[label], result))
+            on_result(result)
+
+    if executor == "dask":
+        from .dask_executor import dask_client
+
+        with dask_client(scheduler, jobs) as client:
+            from distributed import as_completed as dask_completed
+
+            # Tasks are idempotent (outputs are renamed into place, the cache is content-addressed):
+            # one whose worker dies is run again elsewhere, up to the scheduler's allowed failures.
+            futures = {client.submit(_worker, *args, key=f"mocap-{label}-{i}", pure=False, retries=2): (path, label) for i, (args, path, label) in enumerate(zip(arguments, inputs, labels))}
+            for future in dask_completed(futures):
+                path, label = futures[future]
+                take(label, path, future.result)
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            pool_futures = {pool.submit(_worker, *args): (path, label) for args, path, label in zip(arguments, inputs, labels)}
+            for done in as_completed(pool_futures):
+                path, label = pool_futures[done]
+                take(label, path, done.result)
+    return [r for _, r in sorted(gathered, key=lambda item: item[0])]
+
+
 def run_batch(
     inputs: Sequence[Path],
     settings: Settings,
@@ -130,46 +185,32 @@ def run_batch(
     overrides: Iterable[str] = (),
     debug: bool = False,
     on_result: Callable[[ClipResult], None] = lambda r: None,
+    shard: tuple[int, int] | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
 ) -> BatchResult:
-    """Run every input; ``on_result`` is called as each clip finishes. Writes OUT/summary.json."""
+    """Run every input (or, with ``shard = (I, N)``, the I-th of N shards of them); ``on_result``
+    is called as each clip finishes. Writes OUT/summary.json (OUT/summary-shard-I-of-N.json)."""
     started = time.perf_counter()
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
-    labels = assign_labels(inputs)
+    labels = assign_labels(inputs)  # from every input, so that shards name their outputs alike
+    if shard is not None:
+        chosen = [k for k, label in enumerate(labels) if shard_of(label, shard[1]) == shard[0] - 1]
+        inputs, labels = [inputs[k] for k in chosen], [labels[k] for k in chosen]
     clips: list[ClipResult] = []
-    if jobs <= 1 or len(inputs) <= 1:
+    if executor == "local" and (jobs <= 1 or len(inputs) <= 1):
         for path, label in zip(inputs, labels):
             for result in run_input(path, settings, cache, out_root, label, debug=debug):
                 clips.append(result)
                 on_result(result)
     else:
         cache_root = str(cache.root) if cache.root is not None else None
-        order = {label: i for i, label in enumerate(labels)}
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {
-                pool.submit(
-                    _worker,
-                    str(path),
-                    label,
-                    [str(p) for p in config_files],
-                    list(overrides),
-                    cache_root,
-                    str(out_root),
-                    debug,
-                ): (path, label)
-                for path, label in zip(inputs, labels)
-            }
-            gathered: list[tuple[int, ClipResult]] = []
-            for future in as_completed(futures):
-                path, label = futures[future]
-                try:
-                    results = results_from_json(json.loads(future.result()))
-                except Exception as exc:  # a worker that died: that input failed, the batch goes on
-                    results = [ClipResult(clip=label, input=str(path), status="failed", stage="worker", reason=f"worker failed: {type(exc).__name__}: {exc}")]
-                for result in results:
-                    gathered.append((order[label], result))
-                    on_result(result)
-            clips = [r for _, r in sorted(gathered, key=lambda item: item[0])]
+        arguments = [
+            (str(path), label, [str(p) for p in config_files], list(overrides), cache_root, str(out_root), debug)
+            for path, label in zip(inputs, labels)
+        ]
+        clips = _run_parallel(arguments, labels, inputs, jobs, executor, scheduler, on_result)
     batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started)
-    atomic_write_bytes(out_root / "summary.json", json.dumps(batch.summary(), indent=2).encode("utf-8"), durable=False)
+    atomic_write_bytes(out_root / summary_name(shard), json.dumps(batch.summary(), indent=2).encode("utf-8"), durable=False)
     return batch

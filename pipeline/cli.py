@@ -69,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
     run.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
     run.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes (default 1; 0 = one per core)")
+    run.add_argument("--shard", metavar="I/N", help="process only the I-th of N deterministic shards of the inputs (farm task arrays)")
+    run.add_argument("--executor", choices=["local", "dask"], default="local",
+                     help="local: a pool of -j worker processes (default); dask: a Dask cluster")
+    run.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                     help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
     _common(run)
     _cache_options(run)
 
@@ -134,6 +139,18 @@ def _console(stderr: bool = False) -> Any:
     return Console(stderr=stderr, highlight=False, soft_wrap=True, width=None if stream.isatty() else 200)
 
 
+def _parse_shard(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        index, count = (int(part) for part in text.split("/"))
+    except ValueError:
+        raise UsageError(f"--shard: expected I/N such as 2/8, got {text!r}") from None
+    if not 1 <= index <= count:
+        raise UsageError(f"--shard: expected 1 <= I <= N, got {text!r}")
+    return index, count
+
+
 def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     from .batch import run_batch
     from .config import load_settings
@@ -144,17 +161,26 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     if requested < 0:
         raise UsageError(f"-j: expected 0 (one per core) or a positive number of workers, got {requested}")
     jobs = requested if requested > 0 else (os.cpu_count() or 1)
+    shard = _parse_shard(getattr(args, "shard", None))
+    if getattr(args, "scheduler", None) and getattr(args, "executor", "local") != "dask":
+        raise UsageError("--scheduler: only with --executor dask")
     err = _console(stderr=True)
     out = _console()
     interactive = sys.stdout.isatty()
     progress = None
     task = None
-    if interactive and len(inputs) > 1:
+    if shard is not None:
+        from .batch import assign_labels, shard_of
+
+        total = sum(shard_of(label, shard[1]) == shard[0] - 1 for label in assign_labels(inputs))
+    else:
+        total = len(inputs)
+    if interactive and total > 1:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=out)
         progress.start()
-        task = progress.add_task("clips", total=len(inputs))
+        task = progress.add_task("clips", total=total)
     done_inputs: set[str] = set()
 
     def on_result(result: Any) -> None:
@@ -171,15 +197,18 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
 
     try:
         batch = run_batch(inputs, settings, cache, args.out, jobs=jobs, config_files=args.config,
-                          overrides=args.overrides, debug=args.debug, on_result=on_result)
+                          overrides=args.overrides, debug=args.debug, on_result=on_result, shard=shard,
+                          executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None))
     finally:
         if progress is not None:
             progress.stop()
-    _print_summary(out, batch, args.out)
+    _print_summary(out, batch, args.out, shard)
     return 0 if not batch.failed else 1
 
 
-def _print_summary(console: Any, batch: Any, out_dir: Path) -> None:
+def _print_summary(console: Any, batch: Any, out_dir: Path, shard: tuple[int, int] | None = None) -> None:
+    from .batch import summary_name
+
     from rich.table import Table
 
     table = Table(title=None, show_edge=False, pad_edge=False)
@@ -198,7 +227,7 @@ def _print_summary(console: Any, batch: Any, out_dir: Path) -> None:
         for clip in batch.clips:
             for name in clip.outputs:
                 console.print(f"  {out_dir / clip.clip / name}", markup=False)
-    console.print(f"{ok} of {len(batch.clips)} clips done in {batch.seconds:.2f} s; results in {out_dir}/ (summary.json)")
+    console.print(f"{ok} of {len(batch.clips)} clips done in {batch.seconds:.2f} s; results in {out_dir}/ ({summary_name(shard)})")
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
