@@ -1,7 +1,8 @@
 """The ``mocap`` command line. Only this module turns errors into exit codes.
 
-Exit status: 0 when every input succeeded, 1 when some input failed, 2 for usage and config errors.
-Errors are one line on stderr; ``--debug`` adds tracebacks.
+Exit status: 0 when every input succeeded, 1 when some input failed, 2 for usage and config errors,
+3 for infrastructure errors a farm should retry (a Dask scheduler out of reach). Errors are one line
+on stderr; ``--debug`` adds tracebacks.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ examples:
   mocap stage map walk.mcb -o mapped.mcb
   mocap inspect walk.bvh --json               skeleton, frames, units and the detected rig mapping
   mocap cache info
+  mocap run takes/ -o out/ --executor dask -j 8      a local Dask cluster (--scheduler tcp://HOST:PORT: an existing one)
+  mocap farm openjd takes/ -o job/ --tasks 16        an Open Job Description job, one task per shard
 """
 
 
@@ -72,10 +75,29 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--shard", metavar="I/N", help="process only the I-th of N deterministic shards of the inputs (farm task arrays)")
     run.add_argument("--executor", choices=["local", "dask"], default="local",
                      help="local: a pool of -j worker processes (default); dask: a Dask cluster")
+    run.add_argument("--log-json", type=Path, metavar="FILE", help="also write one JSON line per finished clip (and a last summary line) to FILE")
     run.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                      help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
     _common(run)
     _cache_options(run)
+
+    farm = sub.add_parser("farm", help="render-farm jobs (Open Job Description, Deadline) and their summary",
+                          description="Write a farm job that runs `mocap run --shard I/N` as a task array, or merge "
+                                      "the shards' summaries into OUT/summary.json.")
+    farm_sub = farm.add_subparsers(dest="farm_command", metavar="KIND", required=True)
+    for kind, text in (("openjd", "an Open Job Description job template (JOB_DIR/template.json)"),
+                       ("deadline", "Deadline 10 job files for the CommandLine plug-in (JOB_DIR/job_info.job, plugin_info.job)")):
+        job = farm_sub.add_parser(kind, help=text, description=f"Write {text}.")
+        job.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders, as the farm's workers see them")
+        job.add_argument("-o", "--job-dir", type=Path, required=True, metavar="JOB_DIR", help="where the job files go")
+        job.add_argument("--out", type=Path, metavar="DIR", help="where the results go (default JOB_DIR/out)")
+        job.add_argument("--tasks", type=int, default=0, metavar="N", help="shards, one task each (default: one per input, at most 64)")
+        job.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes per task")
+        _common(job)
+        _cache_options(job)
+    merge = farm_sub.add_parser("merge", help="OUT/summary.json from the shards' summaries")
+    merge.add_argument("out", type=Path, metavar="OUT")
+    merge.add_argument("--shards", type=int, required=True, metavar="N")
 
     stage = sub.add_parser("stage", help="run one stage on a file or an intermediate",
                            description="Run one stage. The first stage (import) reads a data file; the others read an "
@@ -182,8 +204,11 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
         progress.start()
         task = progress.add_task("clips", total=total)
     done_inputs: set[str] = set()
+    log_json = open(args.log_json, "w", encoding="utf-8") if getattr(args, "log_json", None) else None  # noqa: SIM115
+    finished = 0
 
     def on_result(result: Any) -> None:
+        nonlocal finished
         if result.status != "ok":
             reason = result.reason if result.reason.startswith(f"{result.stage}: ") else f"{result.stage}: {result.reason}"
             err.print(f"[red]FAILED[/red] {result.input}: {reason}", markup=True, highlight=False)
@@ -191,9 +216,16 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
                 err.print(result.traceback, markup=False)
         for line in result.warnings:
             err.print(f"[yellow]warning[/yellow] {result.clip}: {line}", markup=True, highlight=False)
-        if progress is not None and task is not None and result.input not in done_inputs:
+        if log_json is not None:
+            log_json.write(json.dumps({"event": "clip", **result.to_json()}) + "\n")
+            log_json.flush()
+        if result.input not in done_inputs:
             done_inputs.add(result.input)
-            progress.advance(task)
+            finished += 1
+            if progress is not None and task is not None:
+                progress.advance(task)
+            elif not interactive:  # for farm log parsers
+                print(f"PROGRESS: {100 * finished // max(1, total)}%", flush=True)
 
     try:
         batch = run_batch(inputs, settings, cache, args.out, jobs=jobs, config_files=args.config,
@@ -202,6 +234,11 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     finally:
         if progress is not None:
             progress.stop()
+        if log_json is not None:
+            log_json.close()
+    if getattr(args, "log_json", None):
+        with open(args.log_json, "a", encoding="utf-8") as handle:
+            handle.write(json.dumps({"event": "summary", **batch.summary()}) + "\n")
     _print_summary(out, batch, args.out, shard)
     return 0 if not batch.failed else 1
 
@@ -446,7 +483,40 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = {"demo": _cmd_demo, "run": _cmd_run, "stage": _cmd_stage, "inspect": _cmd_inspect, "cache": _cmd_cache, "plugins": _cmd_plugins}
+def _cmd_farm(args: argparse.Namespace) -> int:
+    from .batch import collect_inputs
+    from .bundle import atomic_write_bytes
+    from .farm import deadline_files, merge_summaries, openjd_template
+
+    if args.farm_command == "merge":
+        merged = merge_summaries(args.out, args.shards)
+        print(f"{merged['succeeded']} of {merged['clips']} clips done over {args.shards} shard(s); {args.out / 'summary.json'}")
+        return 0 if not merged["failed"] else 1
+    inputs = collect_inputs(args.inputs)
+    if not inputs:
+        raise UsageError(f"no readable files in {', '.join(args.inputs)}")
+    tasks = args.tasks or min(len(inputs), 64)
+    if tasks < 1:
+        raise UsageError(f"--tasks: expected a positive number of shards, got {args.tasks}")
+    options = [*(a for c in args.config for a in ("-c", str(Path(c).resolve()))), *(a for o in args.overrides for a in ("--set", o)), "-j", str(args.jobs)]
+    if args.no_cache:
+        options.append("--no-cache")
+    elif args.cache_dir is not None:
+        options += ["--cache-dir", str(args.cache_dir.resolve())]
+    out = args.out or args.job_dir / "out"
+    name = f"mocap {inputs[0].stem}" + (f" and {len(inputs) - 1} more" if len(inputs) > 1 else "")
+    args.job_dir.mkdir(parents=True, exist_ok=True)
+    if args.farm_command == "openjd":
+        files = {"template.json": json.dumps(openjd_template(inputs, out, tasks, options, name, args.job_dir), indent=2) + "\n"}
+    else:
+        files = deadline_files(inputs, out, tasks, options, name)
+    for file_name, text in files.items():
+        atomic_write_bytes(args.job_dir / file_name, text.encode("utf-8"), durable=False)
+        print(args.job_dir / file_name)
+    return 0
+
+
+_COMMANDS = {"demo": _cmd_demo, "run": _cmd_run, "farm": _cmd_farm, "stage": _cmd_stage, "inspect": _cmd_inspect, "cache": _cmd_cache, "plugins": _cmd_plugins}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

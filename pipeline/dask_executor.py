@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from .errors import ConfigError, UsageError
+from .errors import ConfigError, InfrastructureError
 
 __all__ = ["dask_client"]
 
@@ -27,9 +27,9 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
         raise ConfigError(f"--executor dask needs the distributed package; install it with `{_INSTALL_HINT}`") from None
     if scheduler:
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as exc:
-            raise UsageError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+            raise InfrastructureError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
         try:
             yield client
         finally:

@@ -54,6 +54,13 @@ class PluginError(MocapError):
     exit_code = 2
 
 
+class InfrastructureError(MocapError):
+    """Something around the run failed, not an input: a scheduler out of reach, a lost worker pool.
+    Farms should retry the task (exit status 3)."""
+
+    exit_code = 3
+
+
 class StageError(MocapError):
     """A stage failed on an input in a way that is not the input file's fault."""
 
