@@ -6,6 +6,7 @@ in its report.json and in OUT/summary.json, and the batch goes on.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -21,7 +22,7 @@ from .cache import Cache
 from .config import Settings, load_settings
 from .errors import UsageError
 from .registry import readable_extensions
-from .runner import ClipResult, results_from_json, run_input
+from .runner import ClipResult, results_from_json, run_input, run_input_if_cached
 
 __all__ = ["collect_inputs", "assign_labels", "shard_of", "summary_name", "BatchResult", "run_batch"]
 
@@ -121,14 +122,28 @@ class BatchResult:
         }
 
 
+@functools.lru_cache(maxsize=8)
+def _settings(config_files: tuple[str, ...], overrides: tuple[str, ...]) -> Settings:
+    """The run's settings, loaded once per worker process (not once per task)."""
+    return load_settings([Path(p) for p in config_files], list(overrides))
+
+
 def _worker(
     path: str, label: str, config_files: list[str], overrides: list[str], cache_root: str | None, out_root: str, debug: bool
 ) -> str:
     """Run one input in a worker process; results go back as JSON text (nothing is pickled back)."""
-    settings = load_settings([Path(p) for p in config_files], overrides)
+    settings = _settings(tuple(config_files), tuple(overrides))
     cache = Cache(Path(cache_root) if cache_root else None)
     results = run_input(Path(path), settings, cache, Path(out_root), label, debug=debug)
     return json.dumps([r.to_json() for r in results])
+
+
+def _label_of(result: ClipResult, pending: list[tuple[Path, str]]) -> str:
+    """The input label a worker's result belongs to (a multi-take input gives several clips)."""
+    for path, label in pending:
+        if result.input == str(path):
+            return label
+    return result.clip
 
 
 def _run_parallel(
@@ -205,12 +220,26 @@ def run_batch(
                 clips.append(result)
                 on_result(result)
     else:
+        # Inputs whose every stage is in the cache are written out here, without starting workers
+        # for them (a rerun of a finished batch starts none); the others go to the workers.
+        done: dict[str, list[ClipResult]] = {}
+        for path, label in zip(inputs, labels):
+            cached = run_input_if_cached(path, settings, cache, out_root, label)
+            if cached is not None:
+                done[label] = cached
+                for result in cached:
+                    on_result(result)
+        pending = [(path, label) for path, label in zip(inputs, labels) if label not in done]
         cache_root = str(cache.root) if cache.root is not None else None
         arguments = [
             (str(path), label, [str(p) for p in config_files], list(overrides), cache_root, str(out_root), debug)
-            for path, label in zip(inputs, labels)
+            for path, label in pending
         ]
-        clips = _run_parallel(arguments, labels, inputs, jobs, executor, scheduler, on_result)
+        computed = _run_parallel(arguments, [l for _, l in pending], [p for p, _ in pending], jobs, executor, scheduler, on_result) if pending else []
+        by_label: dict[str, list[ClipResult]] = {**done}
+        for result in computed:
+            by_label.setdefault(_label_of(result, pending), []).append(result)
+        clips = [r for label in labels for r in by_label.get(label, [])]
     batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started)
     atomic_write_bytes(out_root / summary_name(shard), json.dumps(batch.summary(), indent=2).encode("utf-8"), durable=False)
     return batch

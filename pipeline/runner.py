@@ -26,7 +26,7 @@ from .errors import MocapError
 from .registry import get_stage
 from .stage import InputFile, Stage, StageContext
 
-__all__ = ["StageRecord", "ClipResult", "run_input", "output_dir_name"]
+__all__ = ["StageRecord", "ClipResult", "run_input", "run_input_if_cached", "output_dir_name"]
 
 
 @dataclass
@@ -106,6 +106,10 @@ def _summary_from_meta(entry: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+class _NotCached(Exception):
+    """A stage's entry is not in the cache, in a run that only loads (``cached_only``)."""
+
+
 class _Failure(Exception):
     def __init__(self, stage: str, reason: str, tb: str | None = None) -> None:
         super().__init__(reason)
@@ -135,6 +139,7 @@ def _run_stage(
     available: dict[str, _Lazy],
     context: StageContext,
     debug: bool,
+    cached_only: bool = False,
 ) -> _Outcome:
     """Run (or load) one stage. ``context.warn`` receives its warnings, replayed from the cache on a hit."""
     config = settings.config_of(stage.name)
@@ -168,6 +173,8 @@ def _run_stage(
             raise _Failure(stage.name, _one_line(exc), traceback.format_exc() if debug else None) from None
 
     meta = cache.load_meta(key)
+    if meta is None and cached_only:
+        raise _NotCached(stage.name)
     if meta is not None:
         for line in meta.get("warnings", []):
             context.warn(line)
@@ -240,6 +247,30 @@ def run_input(
     progress: Callable[[int, int], None] = lambda done, total: None,
 ) -> list[ClipResult]:
     """Run the pipeline on one input file; writes OUT/<clip>/ and returns one result per clip."""
+    return _run_input_stages(path, settings, cache, out_root, label, debug, progress, cached_only=False)
+
+
+def run_input_if_cached(path: Path, settings: Settings, cache: Cache, out_root: Path, label: str) -> list[ClipResult] | None:
+    """:func:`run_input` when every stage of every clip is in the cache (nothing is computed, the
+    outputs are written from it), else ``None``: what a batch does before it starts workers."""
+    if cache.root is None:
+        return None
+    try:
+        return _run_input_stages(path, settings, cache, out_root, label, False, lambda done, total: None, cached_only=True)
+    except _NotCached:
+        return None
+
+
+def _run_input_stages(
+    path: Path,
+    settings: Settings,
+    cache: Cache,
+    out_root: Path,
+    label: str,
+    debug: bool,
+    progress: Callable[[int, int], None],
+    cached_only: bool,
+) -> list[ClipResult]:
     started = time.perf_counter()
     path = Path(path)
     stages = [get_stage(name)() for name in settings.pipeline.stages]
@@ -260,7 +291,7 @@ def run_input(
     try:
         if "file" not in first.consumes:
             raise _Failure(first.name, f"the first stage must read the input file; {first.name!r} consumes {list(first.consumes)}")
-        outcome = _run_stage(first, settings, cache, {"file": _Lazy(digest, value=InputFile(path, digest))}, base, debug)
+        outcome = _run_stage(first, settings, cache, {"file": _Lazy(digest, value=InputFile(path, digest))}, base, debug, cached_only)
         head.stages.append(outcome.record)
         if "clips" not in outcome.outputs:
             raise _Failure(first.name, f"stage {first.name!r} produced no clips")
@@ -284,7 +315,7 @@ def run_input(
         try:
             for stage in stages[1:]:
                 context = replace(base, clip=out_name, warn=result.warnings.append)
-                step = _run_stage(stage, settings, cache, available, context, debug)
+                step = _run_stage(stage, settings, cache, available, context, debug, cached_only)
                 result.stages.append(step.record)
                 available.update(step.outputs)
                 for name, entry in step.meta.get("artifacts", {}).items():

@@ -9,6 +9,7 @@ a ``tracking`` report that lands in report.json.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -169,6 +170,12 @@ def _fall_reference(direction: str, character: Any, control_rate: float) -> np.n
     return build_reference(fall, character, control_rate).q
 
 
+@functools.cache
+def _mujoco_version() -> str:
+    """The installed MuJoCo's version (part of the cache key; reading package metadata takes 10 ms)."""
+    return metadata.version("mujoco")
+
+
 #: A simulation that blows up is run again with half the step, down to this one (s).
 _MIN_RETRY_TIMESTEP = 0.001
 
@@ -186,7 +193,7 @@ class TrackStage(Stage):
         return ("rig",) if "rig" in available else ("source",)
 
     def fingerprint(self, config: TrackConfig, context: StageContext) -> Mapping[str, str]:
-        return {"mujoco": metadata.version("mujoco")}
+        return {"mujoco": _mujoco_version()}
 
     def run(self, inputs: Mapping[str, Any], config: TrackConfig, context: StageContext) -> Mapping[str, Any]:
         from .balance import BalanceMonitor
@@ -269,7 +276,7 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
     duration = reference.ticks * reference.dt
     return {
         "engine": "mujoco",
-        "mujoco_version": metadata.version("mujoco"),
+        "mujoco_version": _mujoco_version(),
         "rig": config.rig,
         "timestep": timestep,
         "control_rate": config.control_rate,

@@ -65,5 +65,5 @@ def test_progress_lines_and_json_lines_for_farm_logs(tmp_path: Path) -> None:
 
 
 def test_an_unreachable_scheduler_is_a_retryable_exit_3(tmp_path: Path) -> None:
-    result = run_cli("run", INPUTS[0], "-o", tmp_path / "out", "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9")
+    result = run_cli("run", INPUTS[0], "-o", tmp_path / "out", "--no-cache", "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9")
     assert result.returncode == 3 and "cannot reach the Dask scheduler" in result.stderr
