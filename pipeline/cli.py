@@ -153,12 +153,34 @@ def _cache_for(args: argparse.Namespace, settings: Any) -> Any:
     return Cache(default_cache_dir())
 
 
+class _PlainConsole:
+    """What a log gets instead of rich's console: lines as they are, markup taken out (rich renders
+    each line through its layout engine, 1.5 ms a line, which a cached batch's warnings add up)."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+
+    def print(self, text: Any = "", markup: bool = True, highlight: bool = False) -> None:
+        if not isinstance(text, str):  # a table or another renderable: rich draws it
+            from rich.console import Console
+
+            Console(file=self.stream, highlight=False, soft_wrap=True, width=200).print(text)
+            return
+        if markup:
+            from rich.markup import render
+
+            text = render(text).plain
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+
 def _console(stderr: bool = False) -> Any:
+    stream = sys.stderr if stderr else sys.stdout
+    if not stream.isatty():
+        return _PlainConsole(stream)
     from rich.console import Console
 
-    stream = sys.stderr if stderr else sys.stdout
-    # Logs (not a terminal) get wide lines rather than names cut to 80 columns.
-    return Console(stderr=stderr, highlight=False, soft_wrap=True, width=None if stream.isatty() else 200)
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
 def _parse_shard(text: str | None) -> tuple[int, int] | None:
