@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+import time
 import traceback
 from collections.abc import Sequence
 from importlib import resources
@@ -219,13 +220,20 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
         total = sum(shard_of(label, shard[1]) == shard[0] - 1 for label in assign_labels(inputs))
     else:
         total = len(inputs)
+    stage_tasks: dict[str, Any] = {}
     if interactive and total > 1:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=out)
+        progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                            TextColumn("{task.fields[note]}"), console=out)
         progress.start()
-        task = progress.add_task("clips", total=total)
+        task = progress.add_task("clips", total=total, note="")
+        for name in settings.pipeline.stages:  # a bar per stage: its runs done, computed or from the cache
+            stage_tasks[name] = progress.add_task(f"  {name}", total=total, note="")
     done_inputs: set[str] = set()
+    started = time.perf_counter()
+    tally = {"cached": 0, "failed": 0}
+    per_stage: dict[str, list[int]] = {name: [0, 0] for name in stage_tasks}  # [computed, cached]
     log_json = open(args.log_json, "w", encoding="utf-8") if getattr(args, "log_json", None) else None  # noqa: SIM115
     finished = 0
 
@@ -241,11 +249,19 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
         if log_json is not None:
             log_json.write(json.dumps({"event": "clip", **result.to_json()}) + "\n")
             log_json.flush()
+        tally["cached"] += sum(1 for stage in result.stages if stage.cached)
+        tally["failed"] += result.status != "ok"
+        if progress is not None:
+            for stage in result.stages:
+                if stage.name in stage_tasks:
+                    per_stage[stage.name][int(stage.cached)] += 1
+                    progress.update(stage_tasks[stage.name], advance=1, note=f"{per_stage[stage.name][1]} cached")
         if result.input not in done_inputs:
             done_inputs.add(result.input)
             finished += 1
             if progress is not None and task is not None:
-                progress.advance(task)
+                rate = 60.0 * finished / max(time.perf_counter() - started, 1e-9)
+                progress.update(task, advance=1, note=f"{rate:.0f} files/min, {tally['cached']} stage runs cached, {tally['failed']} failed")
             elif not interactive:  # for farm log parsers
                 print(f"PROGRESS: {100 * finished // max(1, total)}%", flush=True)
 

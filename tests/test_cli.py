@@ -88,3 +88,33 @@ def test_debug_shows_the_traceback_only_when_asked(tmp_path: Path) -> None:
     assert quiet.stderr.strip() == f"mocap: error: {bad}:3: unexpected end of the hierarchy, expected '}}'"
     loud = run_cli("stage", "import", bad, "-o", tmp_path / "x.mcb", "--debug")
     assert loud.returncode == 1 and "Traceback" in loud.stderr
+
+
+def test_a_terminal_gets_progress_bars_per_stage_and_no_progress_lines(tmp_path: Path) -> None:
+    import os
+    import pty
+    import select
+    import subprocess
+
+    from .conftest import MOCAP
+
+    master, slave = pty.openpty()
+    command = [*MOCAP, "run", str(BVH_DIR), "-o", str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache"), "-j", "2",
+               "--set", 'pipeline.stages=["import","map","export"]']
+    process = subprocess.Popen(command, stdout=slave, stderr=slave, close_fds=True)
+    os.close(slave)
+    shown = b""
+    while select.select([master], [], [], 120)[0]:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:  # the other end closed
+            break
+        if not chunk:
+            break
+        shown += chunk
+    assert process.wait(timeout=60) == 0
+    text = shown.decode(errors="replace")
+    for bar in ("clips", "  import", "  map", "  export"):  # the overall bar and one per stage
+        assert bar in text
+    assert "files/min" in text and "stage runs cached" in text and "failed" in text
+    assert "PROGRESS:" not in text  # those are for logs
