@@ -14,7 +14,7 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.errors import ConfigError
-from mocap.pipeline.kinematics import rest_pose
+from mocap.pipeline.kinematics import rest_pose, transforms
 from mocap.pipeline.mesh import SkinnedMesh
 from mocap.pipeline.skeleton import Skeleton
 
@@ -83,10 +83,7 @@ def capsule_body(skeleton: Skeleton, radii: Mapping[str, float] | None = None) -
     joint_of_vertex = np.concatenate(owner)
     used = sorted(set(joint_of_vertex.tolist()))
     slot = {j: i for i, j in enumerate(used)}
-    bind = np.zeros((len(used), 4, 4))
-    bind[:, :3, :3] = world_rot[used]
-    bind[:, :3, 3] = pos[used]
-    bind[:, 3, 3] = 1.0
+    bind = transforms(pos[used], quat[used])
     return SkinnedMesh(
         name="body",
         positions_m=positions,

@@ -34,6 +34,7 @@ from mocap.pipeline.formats import Format, ReadOptions, Warn
 from mocap.pipeline.motion import Motion
 
 from .fbx_mesh import read_skinned_mesh
+from .fbx_mesh import ufbx_matrix as _matrix
 from .fbx_sample import baked_world
 from .fbx_write import write_fbx
 from .world_pose import SampledScene, motions_from_world
@@ -49,14 +50,6 @@ def _ufbx() -> Any:
     except ImportError:
         raise ConfigError(f"reading FBX needs the ufbx package; install it with `{_INSTALL_HINT}`") from None
     return ufbx
-
-
-def _matrix(m: Any) -> np.ndarray:
-    """A ufbx ``Matrix`` (four columns) as a 4x4 numpy array."""
-    out = np.eye(4)
-    for c, column in enumerate((m.c0, m.c1, m.c2, m.c3)):
-        out[:3, c] = (column.x, column.y, column.z)
-    return out
 
 
 def _tree(ufbx: Any, scene: Any) -> tuple[dict[int, Any], dict[int, int], list[int]]:

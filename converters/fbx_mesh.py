@@ -119,7 +119,8 @@ def _ints(values: Any) -> np.ndarray:
     return np.fromiter(items, dtype=np.int64, count=len(items))
 
 
-def _matrix(m: Any) -> np.ndarray:
+def ufbx_matrix(m: Any) -> np.ndarray:
+    """A ufbx ``Matrix`` (four columns of ``Vec3``, which are tuples) as a 4x4 numpy array."""
     out = np.eye(4)
     for c, column in enumerate((m.c0, m.c1, m.c2, m.c3)):
         out[:3, c] = tuple(column)
@@ -144,7 +145,7 @@ def _extract(path: str) -> dict[str, np.ndarray]:
     out = {
         "found": np.ones(1),
         "name": np.array([str(node.name)]),
-        "geometry_to_world": _matrix(node.geometry_to_world),
+        "geometry_to_world": ufbx_matrix(node.geometry_to_world),
         "vertices": _flat(mesh.vertices, 3),
         "face_sizes": np.array([f.num_indices for f in faces], dtype=np.int64),
         "corner_vertices": _ints(mesh.vertex_indices),
@@ -171,7 +172,7 @@ def _extract(path: str) -> dict[str, np.ndarray]:
         counts.append(len(v))
         vertices.append(v)
         weights.append(np.fromiter(list(cluster.weights), dtype=np.float64, count=len(v)))
-        to_bone.append(_matrix(cluster.geometry_to_bone))
+        to_bone.append(ufbx_matrix(cluster.geometry_to_bone))
     out.update(
         cluster_bone=np.array(bones),
         cluster_count=np.array(counts, dtype=np.int64),

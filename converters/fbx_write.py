@@ -35,8 +35,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from mocap.pipeline import rotations as rot
-from mocap.pipeline.boundary import Z_UP_TO_Y_UP, change_basis, unit_for_writing
+from mocap.pipeline.boundary import Z_UP_TO_Y_UP, change_basis, unit_for_writing, whole_frame_rate
 from mocap.pipeline.formats import Warn, WriteOptions
+from mocap.pipeline.kinematics import bind_matrices
 from mocap.pipeline.motion import Motion
 
 from .fbx_write_mesh import add_mesh
@@ -53,8 +54,6 @@ _FOOTER_MAGIC = bytes.fromhex("f8 5a 8c 6a de f5 d9 7e ec e9 0c e3 75 8f 29 0b")
 _TIME_MODES = {120: 1, 100: 2, 60: 3, 50: 4, 48: 5, 30: 6, 25: 10, 24: 11, 1000: 12, 96: 15, 72: 16}
 _CUSTOM_TIME_MODE = 14
 _ZERO_LENGTH_M = 1e-6
-#: Units FBX applications offer; a source in another unit is written in centimetres.
-_FBX_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "ft": 0.3048}
 
 
 class Node:
@@ -128,16 +127,6 @@ def _time_mode(fps: Fraction) -> tuple[int, float]:
     return _CUSTOM_TIME_MODE, float(fps)
 
 
-def _whole_rate(fps: Fraction) -> Fraction:
-    """``fps``, or the whole number within 0.01 % of it.
-
-    BVH prints frame times rounded (0.008333 s is 1/120 s); FBX applications sample on a grid of
-    whole frames, and Blender's drifts off keys a hair away from it (0.1 frame after 1000 frames).
-    """
-    nearest = round(fps)
-    return Fraction(nearest) if nearest > 0 and abs(fps - nearest) <= Fraction(1, 10_000) * nearest else fps
-
-
 def _continuous_degrees(angles: np.ndarray) -> np.ndarray:
     """Euler angles ``(F, ..., 3)`` in degrees with the 360-degree jumps between frames taken out."""
     return np.rad2deg(np.unwrap(np.deg2rad(angles), axis=0))
@@ -149,28 +138,11 @@ def _euler_xyz_deg(quats: np.ndarray) -> np.ndarray:
     return zyx[..., ::-1]
 
 
-def _rest_world(motion: Motion) -> dict[str, np.ndarray]:
-    """World matrices ``(4, 4)`` of every joint in the rest pose, in meters and mocap's axes."""
-    skel = motion.skeleton
-    out: dict[str, np.ndarray] = {}
-    world: list[np.ndarray] = []
-    for j, name in enumerate(skel.names):
-        local = np.eye(4)
-        local[:3, :3] = rot.to_matrix(np.asarray(skel.rest_rotations_quat_wxyz[j]))
-        local[:3, 3] = skel.offsets_m[j]
-        parent = skel.parents[j]
-        world.append(local if parent < 0 else world[parent] @ local)
-        out[name] = world[-1]
-    return out
-
-
 def write_fbx(motion: Motion, path: Path, options: WriteOptions = WriteOptions(), warn: Warn = lambda _: None) -> list[Path]:
     """Write ``motion`` as a binary FBX 7.4 file at ``path``; returns ``[path]``."""
     path = Path(path)
     skel = motion.skeleton
-    unit, meters_per_unit = unit_for_writing(motion.source, options.units)
-    if options.units == "source" and unit not in _FBX_UNITS:
-        meters_per_unit = _FBX_UNITS["cm"]  # a unit FBX tools do not offer (CMU's): FBX's own default
+    _, meters_per_unit = unit_for_writing(motion.source, options.units, uncommon_fallback="cm")  # FBX's own default
     up_axis = motion.source.up_axis if options.up_axis == "source" else options.up_axis
     offsets = np.array(skel.offsets_m)
     # A zero-length bone read back from another tool carries float noise (1e-7 m); Blender gives
@@ -190,7 +162,7 @@ def write_fbx(motion: Motion, path: Path, options: WriteOptions = WriteOptions()
     euler = _continuous_degrees(_euler_xyz_deg(quats))
     rest_euler = _euler_xyz_deg(rest)
     frames = motion.num_frames
-    fps = _whole_rate(1 / motion.frame_time_s)
+    fps = whole_frame_rate(1 / motion.frame_time_s)
     ktimes = (np.arange(frames, dtype=np.int64) * KTIME_PER_SECOND * fps.denominator) // fps.numerator
     ktimes = ktimes.astype("<i8")
     stop = Int64(int(ktimes[-1]))
@@ -294,7 +266,7 @@ def write_fbx(motion: Motion, path: Path, options: WriteOptions = WriteOptions()
             ids=ids,
             int64=Int64,
             joint_ids=dict(zip(skel.names, model_ids)),
-            joint_world_rest=_rest_world(motion),
+            joint_bind=dict(zip(skel.names, bind_matrices(skel, motion.mesh))),
             to_file=to_file,
             length_scale=1.0 / meters_per_unit,
             p=_p,

@@ -40,7 +40,7 @@ def add_mesh(
     ids: Iterator[int],
     int64: Callable[[int], int],
     joint_ids: dict[str, int],
-    joint_world_rest: dict[str, np.ndarray],
+    joint_bind: dict[str, np.ndarray],
     to_file: np.ndarray,
     length_scale: float,
     p: Callable[..., None],
@@ -48,8 +48,8 @@ def add_mesh(
     """Add ``mesh`` to the ``objects`` and ``connections`` records; returns object counts by kind.
 
     ``to_file`` ``(3, 3)`` turns mocap's axes into the file's and ``length_scale`` is file units
-    per meter; ``joint_ids`` are the joints' Model ids and ``joint_world_rest`` their world
-    matrices in the rest pose (meters, mocap axes), for joints the skin does not bind.
+    per meter; ``joint_ids`` are the joints' Model ids and ``joint_bind`` their world matrices at
+    bind time (meters, mocap axes; :func:`~mocap.pipeline.kinematics.bind_matrices`).
     """
     basis = np.eye(4)
     basis[:3, :3] = to_file * length_scale
@@ -127,7 +127,7 @@ def add_mesh(
     skin.add("Link_DeformAcuracy", 50.0)
     connections.add("C", "OO", skin_id, geometry_id)  # type: ignore[attr-defined]
     identity = _fbx_matrix(np.eye(4))
-    bind_file = {name: matrix_to_file(m) for name, m in zip(mesh.skin_joints, mesh.bind_world)}
+    bind_file = {name: matrix_to_file(m) for name, m in joint_bind.items()}
     for j, name in enumerate(mesh.skin_joints):
         mine = mesh.weight_joint == j
         cluster_id = int64(next(ids))
@@ -152,5 +152,5 @@ def add_mesh(
     for name, joint_id in joint_ids.items():
         entry = pose.add("PoseNode")
         entry.add("Node", joint_id)
-        entry.add("Matrix", _fbx_matrix(bind_file.get(name, matrix_to_file(joint_world_rest[name]))))
+        entry.add("Matrix", _fbx_matrix(bind_file[name]))
     return {"Geometry": 1, "Model": 1, "Material": len(mesh.materials), "Deformer": 1 + len(mesh.skin_joints), "Pose": 1}

@@ -61,6 +61,7 @@ def skinned_mesh(gl: Any, joint_names: dict[int, str]) -> SkinnedMesh | None:
     mesh = gl.array("meshes")[int(found["mesh"])]
     positions, normals, uvs, joints, weights, corners, face_material = [], [], [], [], [], [], []
     materials: list[int] = []
+    has_normals = has_uvs = True
     for primitive in mesh.get("primitives", []):
         if primitive.get("mode", _TRIANGLES) != _TRIANGLES or "POSITION" not in primitive.get("attributes", {}):
             continue
@@ -69,6 +70,8 @@ def skinned_mesh(gl: Any, joint_names: dict[int, str]) -> SkinnedMesh | None:
         count = len(p)
         offset = sum(len(x) for x in positions)
         positions.append(p)
+        has_normals &= "NORMAL" in attributes
+        has_uvs &= "TEXCOORD_0" in attributes
         normals.append(gl.accessor(int(attributes["NORMAL"])) if "NORMAL" in attributes else np.zeros((count, 3)))
         uvs.append(gl.accessor(int(attributes["TEXCOORD_0"])) if "TEXCOORD_0" in attributes else np.zeros((count, 2)))
         joints.append(gl.accessor(int(attributes["JOINTS_0"])).astype(np.int64) if "JOINTS_0" in attributes else np.zeros((count, 4), dtype=np.int64))
@@ -117,8 +120,6 @@ def skinned_mesh(gl: Any, joint_names: dict[int, str]) -> SkinnedMesh | None:
         image_types.append(kind)
         material_images.append(len(images) - 1)
     uv = np.concatenate(uvs)
-    has_normals = all("NORMAL" in p["attributes"] for p in mesh.get("primitives", []) if p.get("mode", _TRIANGLES) == _TRIANGLES and "POSITION" in p.get("attributes", {}))
-    has_uvs = all("TEXCOORD_0" in p["attributes"] for p in mesh.get("primitives", []) if p.get("mode", _TRIANGLES) == _TRIANGLES and "POSITION" in p.get("attributes", {}))
     return SkinnedMesh(
         name=str(found.get("name") or mesh.get("name") or "mesh"),
         positions_m=position,

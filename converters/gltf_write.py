@@ -28,13 +28,13 @@ from typing import Any
 import numpy as np
 
 from mocap.pipeline import rotations as rot
+from mocap.pipeline.boundary import whole_frame_rate
 from mocap.pipeline.formats import Format, Warn, WriteOptions
-from mocap.pipeline.kinematics import rest_pose
+from mocap.pipeline.kinematics import bind_matrices
 from mocap.pipeline.mesh import SkinnedMesh
 from mocap.pipeline.motion import Motion
 
 from .capsules import capsule_body, rig_radii
-from .fbx_write import _whole_rate
 from .gltf import read_gltf
 
 __all__ = ["GLB", "GLTF_WRITER", "write_glb", "write_gltf"]
@@ -77,11 +77,8 @@ class _Buffer:
 
 def _continuous(q: np.ndarray) -> np.ndarray:
     """Quaternions ``(F, 4)`` with each frame's sign chosen on the side of the previous one."""
-    out = np.array(q)
-    for f in range(1, len(out)):
-        if float(out[f] @ out[f - 1]) < 0.0:
-            out[f] = -out[f]
-    return out
+    flips = np.where(np.sum(q[1:] * q[:-1], axis=-1) < 0.0, -1.0, 1.0)
+    return q * np.concatenate(([1.0], np.cumprod(flips)))[:, None]
 
 
 def _vertices(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
@@ -108,25 +105,6 @@ def _vertices(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | N
     return source, positions, normals, uvs, tri, face_material
 
 
-def _skin_weights(mesh: SkinnedMesh, source: np.ndarray, joint_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """JOINTS_0 ``(N, 4)`` (indices into the skin's joints) and WEIGHTS_0 ``(N, 4)`` per glTF vertex."""
-    per_vertex: list[list[tuple[float, int]]] = [[] for _ in range(mesh.num_vertices)]
-    for j, v, w in zip(mesh.weight_joint.tolist(), mesh.weight_vertex.tolist(), mesh.weight_value.tolist()):
-        if w > 0:
-            per_vertex[v].append((w, int(joint_index[j])))
-    joints = np.zeros((mesh.num_vertices, 4), dtype=np.uint16)
-    weights = np.zeros((mesh.num_vertices, 4), dtype=np.float32)
-    for v, influences in enumerate(per_vertex):
-        top = sorted(influences, reverse=True)[:4]
-        total = sum(w for w, _ in top)
-        for k, (w, j) in enumerate(top):
-            joints[v, k], weights[v, k] = j, w / total
-        if not top:
-            weights[v, 0] = 1.0  # an unbound vertex follows the root
-    weights[:, 0] += 1.0 - weights.sum(axis=1)  # exact sums in float32, as the validator checks
-    return joints[source], weights[source]
-
-
 def _document(motion: Motion, warn: Warn, options: WriteOptions) -> tuple[dict[str, Any], bytes]:
     if options.units not in ("source", "m"):
         warn(f"glTF is in meters by definition; stages.export.units = {options.units!r} does not apply")
@@ -151,20 +129,15 @@ def _document(motion: Motion, warn: Warn, options: WriteOptions) -> tuple[dict[s
 
     mesh = motion.mesh if motion.mesh is not None else capsule_body(skel, rig_radii(skel))
     index_of = {name: i for i, name in enumerate(skel.names)}
-    rest_pos, rest_quat = rest_pose(skel)
-    bind = np.zeros((joints, 4, 4))
-    bind[:, :3, :3] = rot.to_matrix(rest_quat)
-    bind[:, :3, 3] = rest_pos
-    bind[:, 3, 3] = 1.0
-    for name, matrix in zip(mesh.skin_joints, mesh.bind_world):
-        bind[index_of[name]] = matrix
-    inverse_bind = np.linalg.inv(bind)
+    inverse_bind = np.linalg.inv(bind_matrices(skel, mesh))
     inverse_bind[:, 3] = (0.0, 0.0, 0.0, 1.0)
     ibm = buffer.add(np.transpose(inverse_bind, (0, 2, 1)).astype("<f4").reshape(joints, 16), "MAT4", _FLOAT)
 
     source, positions, normals, uvs, triangles, tri_material = _vertices(mesh)
     joint_index = np.array([index_of[n] for n in mesh.skin_joints], dtype=np.int64)
-    skin_joints, skin_weights = _skin_weights(mesh, source, joint_index)
+    skin_joints, skin_weights = mesh.top_influences(joint_index)
+    skin_weights[:, 0] += 1.0 - skin_weights.sum(axis=1)  # exact sums in float32, as the validator checks
+    skin_joints, skin_weights = skin_joints[source], skin_weights[source]
     attributes = {"POSITION": buffer.add(positions.astype("<f4"), "VEC3", _FLOAT, target=_ARRAY_BUFFER, bounds=True)}
     if normals is not None:
         attributes["NORMAL"] = buffer.add(normals.astype("<f4"), "VEC3", _FLOAT, target=_ARRAY_BUFFER)
@@ -182,7 +155,7 @@ def _document(motion: Motion, warn: Warn, options: WriteOptions) -> tuple[dict[s
     mesh_node = len(nodes)
     nodes.append({"name": mesh.name, "mesh": 0, "skin": 0})
 
-    times = np.arange(motion.num_frames, dtype=np.float64) / float(_whole_rate(1 / motion.frame_time_s))
+    times = np.arange(motion.num_frames, dtype=np.float64) / float(whole_frame_rate(1 / motion.frame_time_s))
     time_accessor = buffer.add(times.astype("<f4"), "SCALAR", _FLOAT, bounds=True)
     samplers, channels = [], []
     translations = motion.joint_translations_m()

@@ -26,20 +26,17 @@ from pathlib import Path
 import numpy as np
 
 from mocap.pipeline import rotations as rot
-from mocap.pipeline.boundary import Z_UP_TO_Y_UP, change_basis, unit_for_writing
+from mocap.pipeline.boundary import Z_UP_TO_Y_UP, change_basis, unit_for_writing, whole_frame_rate
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.formats import Format, Warn, WriteOptions
-from mocap.pipeline.kinematics import rest_pose
-from mocap.pipeline.mesh import SkinnedMesh
+from mocap.pipeline.kinematics import bind_matrices, transforms
 from mocap.pipeline.motion import Motion
 
 from .capsules import capsule_body, rig_radii
-from .fbx_write import _whole_rate
 
 __all__ = ["USD", "USDA", "USDC", "write_usd"]
 
 _INSTALL_HINT = "pip install usd-core"
-_COMMON_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "ft": 0.3048}
 
 
 def _pxr():  # type: ignore[no-untyped-def]
@@ -66,49 +63,22 @@ def _element_names(names: tuple[str, ...]) -> list[str]:
     return out
 
 
-def _influences(mesh: SkinnedMesh, joint_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Four joint indices and weights per vertex ``(V, 4)``, largest first, normalised."""
-    order = np.lexsort((-mesh.weight_value, mesh.weight_vertex))
-    vertex, joint, weight = mesh.weight_vertex[order], joint_index[mesh.weight_joint[order]], mesh.weight_value[order]
-    indices = np.zeros((mesh.num_vertices, 4), dtype=np.int32)
-    weights = np.zeros((mesh.num_vertices, 4), dtype=np.float32)
-    rank = np.zeros(len(vertex), dtype=np.int64)
-    starts = np.flatnonzero(np.r_[True, vertex[1:] != vertex[:-1]])
-    for s, e in zip(starts, np.r_[starts[1:], len(vertex)]):
-        rank[s:e] = np.arange(e - s)
-    keep = (rank < 4) & (weight > 0)
-    indices[vertex[keep], rank[keep]] = joint[keep]
-    weights[vertex[keep], rank[keep]] = weight[keep]
-    total = weights.sum(axis=1)
-    weights[total > 0] /= total[total > 0, None]
-    weights[total <= 0, 0] = 1.0  # an unbound vertex follows the root
-    return indices, weights
-
-
 def write_usd(motion: Motion, path: Path, options: WriteOptions = WriteOptions(), warn: Warn = lambda _: None) -> list[Path]:
     """Write ``motion`` as a UsdSkel stage at ``path`` (the extension picks text or crate)."""
     Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
     path = Path(path)
     skel = motion.skeleton
-    unit, meters_per_unit = unit_for_writing(motion.source, options.units)
-    if options.units == "source" and unit not in _COMMON_UNITS:
-        meters_per_unit = 1.0
+    _, meters_per_unit = unit_for_writing(motion.source, options.units, uncommon_fallback="m")
     up_axis = "y" if options.up_axis == "source" else options.up_axis
     scale = 1.0 / meters_per_unit
 
     mesh = motion.mesh if motion.mesh is not None else capsule_body(skel, rig_radii(skel))
-    rest_pos, rest_quat = rest_pose(skel)
     translations = motion.joint_translations_m()
     local = np.asarray(motion.local_rotations_quat_wxyz)
     rest_local_t = np.array(skel.offsets_m)
     rest_local_q = np.asarray(skel.rest_rotations_quat_wxyz)
-    bind = np.zeros((skel.num_joints, 4, 4))
-    bind[:, :3, :3] = rot.to_matrix(rest_quat)
-    bind[:, :3, 3] = rest_pos
-    bind[:, 3, 3] = 1.0
+    bind = bind_matrices(skel, mesh)
     index_of = {n: i for i, n in enumerate(skel.names)}
-    for name, matrix in zip(mesh.skin_joints, mesh.bind_world):
-        bind[index_of[name]] = matrix
     points = mesh.positions_m
     normals = mesh.normals
     if up_axis == "z":
@@ -128,7 +98,7 @@ def write_usd(motion: Motion, path: Path, options: WriteOptions = WriteOptions()
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if up_axis == "z" else UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
-    fps = float(_whole_rate(1 / motion.frame_time_s))
+    fps = float(whole_frame_rate(1 / motion.frame_time_s))
     stage.SetTimeCodesPerSecond(fps)
     stage.SetFramesPerSecond(fps)
     stage.SetStartTimeCode(0)
@@ -150,11 +120,7 @@ def write_usd(motion: Motion, path: Path, options: WriteOptions = WriteOptions()
     def matrices(values: np.ndarray) -> object:
         return Vt.Matrix4dArray([Gf.Matrix4d(*m.T.reshape(-1).tolist()) for m in values])
 
-    rest_local = np.zeros((skel.num_joints, 4, 4))
-    rest_local[:, :3, :3] = rot.to_matrix(rest_local_q)
-    rest_local[:, :3, 3] = rest_local_t
-    rest_local[:, 3, 3] = 1.0
-    skeleton.CreateRestTransformsAttr(matrices(rest_local))
+    skeleton.CreateRestTransformsAttr(matrices(transforms(rest_local_t, rest_local_q)))
     skeleton.CreateBindTransformsAttr(matrices(bind))
 
     animation = UsdSkel.Animation.Define(stage, "/Character/Skeleton/Animation")
@@ -183,7 +149,7 @@ def write_usd(motion: Motion, path: Path, options: WriteOptions = WriteOptions()
         st.Set(Vt.Vec2fArray.FromNumpy(mesh.uvs.astype(np.float32)))
     binding = UsdSkel.BindingAPI.Apply(body.GetPrim())
     binding.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
-    indices, weights = _influences(mesh, np.array([index_of[n] for n in mesh.skin_joints], dtype=np.int64))
+    indices, weights = mesh.top_influences(np.array([index_of[n] for n in mesh.skin_joints], dtype=np.int64))
     binding.CreateJointIndicesPrimvar(False, 4).Set(Vt.IntArray(indices.reshape(-1).tolist()))
     binding.CreateJointWeightsPrimvar(False, 4).Set(Vt.FloatArray(weights.reshape(-1).tolist()))
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))

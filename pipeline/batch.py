@@ -24,7 +24,7 @@ from .errors import UsageError
 from .registry import readable_extensions
 from .runner import ClipResult, results_from_json, run_input, run_input_if_cached
 
-__all__ = ["collect_inputs", "assign_labels", "shard_of", "summary_name", "BatchResult", "run_batch"]
+__all__ = ["collect_inputs", "assign_labels", "shard_of", "shard_inputs", "summary_name", "BatchResult", "run_batch"]
 
 
 def collect_inputs(items: Sequence[str | Path]) -> list[Path]:
@@ -75,6 +75,16 @@ def shard_of(label: str, count: int) -> int:
     """The shard (0-based, of ``count``) an input belongs to, from a hash of its output label: the
     same on every machine that sees the same input tree, whatever the folder is mounted as."""
     return int.from_bytes(hashlib.sha256(label.encode("utf-8")).digest()[:8], "big") % count
+
+
+def shard_inputs(inputs: Sequence[Path], shard: tuple[int, int] | None) -> tuple[list[Path], list[str]]:
+    """The inputs of shard ``(I, N)`` (all of them for ``None``) and their output labels, which
+    come from every input, so that shards name their outputs alike."""
+    labels = assign_labels(inputs)
+    if shard is None:
+        return list(inputs), labels
+    chosen = [k for k, label in enumerate(labels) if shard_of(label, shard[1]) == shard[0] - 1]
+    return [inputs[k] for k in chosen], [labels[k] for k in chosen]
 
 
 def summary_name(shard: tuple[int, int] | None) -> str:
@@ -138,14 +148,6 @@ def _worker(
     return json.dumps([r.to_json() for r in results])
 
 
-def _label_of(result: ClipResult, pending: list[tuple[Path, str]]) -> str:
-    """The input label a worker's result belongs to (a multi-take input gives several clips)."""
-    for path, label in pending:
-        if result.input == str(path):
-            return label
-    return result.clip
-
-
 def _run_parallel(
     arguments: list[tuple[Any, ...]],
     labels: list[str],
@@ -154,18 +156,17 @@ def _run_parallel(
     executor: str,
     scheduler: str | None,
     on_result: Callable[[ClipResult], None],
-) -> list[ClipResult]:
-    """One task per input on a process pool or a Dask cluster; results in input order."""
-    order = {label: i for i, label in enumerate(labels)}
-    gathered: list[tuple[int, ClipResult]] = []
+) -> dict[str, list[ClipResult]]:
+    """One task per input on a process pool or a Dask cluster; each input's results by its label."""
+    gathered: dict[str, list[ClipResult]] = {}
 
     def take(label: str, path: Path, outcome: Callable[[], str]) -> None:
         try:
             results = results_from_json(json.loads(outcome()))
         except Exception as exc:  # a worker that died for good: that input failed, the batch goes on
             results = [ClipResult(clip=label, input=str(path), status="failed", stage="worker", reason=f"worker failed: {type(exc).__name__}: {exc}")]
+        gathered[label] = results
         for result in results:
-            gathered.append((order[label], result))
             on_result(result)
 
     if executor == "dask":
@@ -186,7 +187,7 @@ def _run_parallel(
             for done in as_completed(pool_futures):
                 path, label = pool_futures[done]
                 take(label, path, done.result)
-    return [r for _, r in sorted(gathered, key=lambda item: item[0])]
+    return gathered
 
 
 def run_batch(
@@ -209,10 +210,7 @@ def run_batch(
     started = time.perf_counter()
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
-    labels = assign_labels(inputs)  # from every input, so that shards name their outputs alike
-    if shard is not None:
-        chosen = [k for k, label in enumerate(labels) if shard_of(label, shard[1]) == shard[0] - 1]
-        inputs, labels = [inputs[k] for k in chosen], [labels[k] for k in chosen]
+    inputs, labels = shard_inputs(inputs, shard)
     clips: list[ClipResult] = []
     if executor == "local" and (jobs <= 1 or len(inputs) <= 1):
         for path, label in zip(inputs, labels):
@@ -235,11 +233,9 @@ def run_batch(
             (str(path), label, [str(p) for p in config_files], list(overrides), cache_root, str(out_root), debug)
             for path, label in pending
         ]
-        computed = _run_parallel(arguments, [l for _, l in pending], [p for p, _ in pending], jobs, executor, scheduler, on_result) if pending else []
-        by_label: dict[str, list[ClipResult]] = {**done}
-        for result in computed:
-            by_label.setdefault(_label_of(result, pending), []).append(result)
-        clips = [r for label in labels for r in by_label.get(label, [])]
+        if pending:
+            done.update(_run_parallel(arguments, [l for _, l in pending], [p for p, _ in pending], jobs, executor, scheduler, on_result))
+        clips = [r for label in labels for r in done.get(label, [])]
     batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started)
     atomic_write_bytes(out_root / summary_name(shard), json.dumps(batch.summary(), indent=2).encode("utf-8"), durable=False)
     return batch

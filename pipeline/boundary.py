@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -121,13 +122,31 @@ def detect_unit(height: float, path: Path, warn: Warn) -> tuple[str, float]:
     return name, METERS_PER_UNIT[name]
 
 
-def unit_for_writing(source: SourceInfo, option: str) -> tuple[str, float]:
-    """``(unit name, meters per unit)`` for a writer: the source's unit, or a named one."""
+#: Units that DCC applications offer; a writer asked for the source's unit when it is none of these
+#: (CMU's) can ask for a fallback instead.
+COMMON_UNITS = ("m", "cm", "mm", "inch", "ft")
+
+
+def unit_for_writing(source: SourceInfo, option: str, *, uncommon_fallback: str | None = None) -> tuple[str, float]:
+    """``(unit name, meters per unit)`` for a writer: the source's unit, or a named one; with
+    ``uncommon_fallback``, a source unit outside :data:`COMMON_UNITS` is replaced by it."""
     if option == "source":
+        if uncommon_fallback is not None and source.units not in COMMON_UNITS:
+            return uncommon_fallback, METERS_PER_UNIT[uncommon_fallback]
         return source.units, source.meters_per_unit
     if option not in METERS_PER_UNIT:
         raise ConfigError(f"stages.export.units: invalid unit {option!r}. Valid units: {['source', *METERS_PER_UNIT]}")
     return option, METERS_PER_UNIT[option]
+
+
+def whole_frame_rate(fps: Fraction) -> Fraction:
+    """``fps``, or the whole number within 0.01 % of it.
+
+    BVH prints frame times rounded (0.008333 s is 1/120 s); applications sample on a grid of whole
+    frames, and Blender's drifts off keys a hair away from it (0.1 frame after 1000 frames).
+    """
+    nearest = round(fps)
+    return Fraction(nearest) if nearest > 0 and abs(fps - nearest) <= Fraction(1, 10_000) * nearest else fps
 
 
 def change_basis(

@@ -214,12 +214,9 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     interactive = sys.stdout.isatty()
     progress = None
     task = None
-    if shard is not None:
-        from .batch import assign_labels, shard_of
+    from .batch import shard_inputs
 
-        total = sum(shard_of(label, shard[1]) == shard[0] - 1 for label in assign_labels(inputs))
-    else:
-        total = len(inputs)
+    total = len(shard_inputs(inputs, shard)[0])
     stage_tasks: dict[str, Any] = {}
     if interactive and total > 1:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn

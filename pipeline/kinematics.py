@@ -6,11 +6,12 @@ import numpy as np
 
 from . import rotations as rot
 from .errors import MotionError
+from .mesh import SkinnedMesh
 from .motion import Motion
 from .rotations import FloatArray
 from .skeleton import Skeleton
 
-__all__ = ["forward_kinematics", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices"]
+__all__ = ["forward_kinematics", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices", "transforms", "bind_matrices"]
 
 
 def _chain(
@@ -44,12 +45,25 @@ def skinned_vertices(motion: Motion) -> FloatArray:
     """Vertex positions ``(F, V, 3)`` of the motion's skinned mesh on every frame (linear blend)."""
     if motion.mesh is None:
         raise MotionError(f"motion {motion.name!r}: has no mesh")
-    pos, wrot = forward_kinematics(motion)
-    world = np.zeros(pos.shape[:2] + (4, 4))
-    world[..., :3, :3] = rot.to_matrix(wrot)
-    world[..., :3, 3] = pos
-    world[..., 3, 3] = 1.0
-    return motion.mesh.deformed(world, motion.skeleton.names)
+    return motion.mesh.deformed(transforms(*forward_kinematics(motion)), motion.skeleton.names)
+
+
+def transforms(positions: FloatArray, rotations: FloatArray) -> FloatArray:
+    """4x4 rigid transforms ``(..., 4, 4)`` of positions ``(..., 3)`` and rotations ``(..., 4)``."""
+    out = np.zeros(np.shape(positions)[:-1] + (4, 4))
+    out[..., :3, :3] = rot.to_matrix(rotations)
+    out[..., :3, 3] = positions
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def bind_matrices(skeleton: Skeleton, mesh: SkinnedMesh) -> FloatArray:
+    """World matrices ``(J, 4, 4)`` of every joint at bind time: the mesh's bind pose for the joints
+    its skin binds, the rest pose for the others."""
+    out = transforms(*rest_pose(skeleton))
+    for name, matrix in zip(mesh.skin_joints, mesh.bind_world):
+        out[skeleton.index(name)] = matrix
+    return out
 
 
 def rest_pose(skeleton: Skeleton) -> tuple[FloatArray, FloatArray]:

@@ -12,6 +12,7 @@ Skinning is linear blend: a vertex v bound with weight w to joint j follows
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,7 +125,26 @@ class SkinnedMesh:
         """The mesh with every length multiplied by ``factor`` (a unit correction)."""
         bind = np.array(self.bind_world)
         bind[:, :3, 3] *= factor
-        return SkinnedMesh(**{**self._fields(), "positions_m": self.positions_m * factor, "bind_world": bind})
+        return dataclasses.replace(self, positions_m=self.positions_m * factor, bind_world=bind)
+
+    def top_influences(self, joint_index: np.ndarray, count: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """Each vertex's ``count`` largest influences: joint numbers ``(V, count)`` (``skin_joints[k]``
+        is ``joint_index[k]``) and weights ``(V, count)`` float32 summing to one. A vertex bound to
+        nothing follows joint 0 (the root)."""
+        order = np.lexsort((-self.weight_value, self.weight_vertex))
+        vertex, weight = self.weight_vertex[order], self.weight_value[order]
+        joint = np.asarray(joint_index)[self.weight_joint[order]]
+        starts = np.flatnonzero(np.r_[True, vertex[1:] != vertex[:-1]]) if len(vertex) else np.zeros(0, dtype=np.int64)
+        rank = np.arange(len(vertex)) - np.repeat(starts, np.diff(np.r_[starts, len(vertex)]))
+        keep = (rank < count) & (weight > 0)
+        indices = np.zeros((self.num_vertices, count), dtype=np.int64)
+        weights = np.zeros((self.num_vertices, count), dtype=np.float32)
+        indices[vertex[keep], rank[keep]] = joint[keep]
+        weights[vertex[keep], rank[keep]] = weight[keep]
+        total = weights.sum(axis=1)
+        weights[total > 0] /= total[total > 0, None]
+        weights[total <= 0, 0] = 1.0
+        return indices, weights
 
     def deformed(self, joint_world: FloatArray, joint_names: tuple[str, ...]) -> FloatArray:
         """Vertex positions ``(F, V, 3)`` under joint world matrices ``(F, J, 4, 4)`` (linear blend)."""
@@ -139,6 +159,3 @@ class SkinnedMesh:
         out[:, unbound] = self.positions_m[unbound]
         out[:, ~unbound] /= total[~unbound][None, :, None]
         return out
-
-    def _fields(self) -> dict[str, object]:
-        return {f: getattr(self, f) for f in self.__dataclass_fields__}

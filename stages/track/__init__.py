@@ -161,13 +161,19 @@ def _pushes(perturbations: list[Perturbation], motion: Motion) -> list[Any]:
 
 def _fall_reference(direction: str, character: Any, control_rate: float) -> np.ndarray:
     """Joint targets ``(T, D)`` of the authored falling reference ``configs/motions/fall_<direction>.bvh``."""
-    from mocap.converters.bvh import read_bvh
-
     from .reference import build_reference
+
+    return build_reference(_fall_motion(direction), character, control_rate).q
+
+
+@functools.cache
+def _fall_motion(direction: str) -> Motion:
+    """The authored falling reference, read once per process (every track run needs all four)."""
+    from mocap.converters.bvh import read_bvh
 
     with resources.as_file(resources.files("mocap.configs").joinpath(f"motions/fall_{direction}.bvh")) as path:
         (fall,) = read_bvh(path)
-    return build_reference(fall, character, control_rate).q
+    return fall
 
 
 @functools.cache
