@@ -30,7 +30,7 @@ class ReadOptions:
             :data:`~mocap.pipeline.conventions.METERS_PER_UNIT`, or a number of meters per unit.
         up_axis: ``"auto"``, ``"y"`` or ``"z"``: the file's up axis, converted to +Y on read.
         fps: resampling rate for formats with free key times (glTF); ``None`` = from the file.
-        mesh: also read the skinned mesh, for formats that carry one (FBX), so that exporting onto
+        mesh: also read the skinned mesh, for formats that carry one (FBX, glTF), so that exporting onto
             the source skeleton can put the character back.
     """
 

@@ -24,7 +24,7 @@ class ImportConfig:
             "ft", "cmu") or a number of meters per file unit.
         up_axis: "auto", "y" or "z": the file's up axis, turned to +Y.
         fps: resampling rate for formats with free key times (glTF); 0 = from the file.
-        mesh: read the skinned mesh too (FBX), for exporting the character on its own skeleton.
+        mesh: read the skinned mesh too (FBX, glTF), for exporting the character on its own skeleton.
     """
 
     units: str | float = "auto"
