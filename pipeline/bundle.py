@@ -35,6 +35,17 @@ _FORMAT = 1
 _INDEX = "bundle.json"
 
 
+def _process_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+# Files are created the way open() would: 0666 less the umask (mkstemp's own 0600 would leave
+# outputs and cache entries unreadable to the other users of a shared folder or a farm).
+_FILE_MODE = 0o666 & ~_process_umask()
+
+
 class DamagedBundle(MocapError):
     """A bundle file is truncated, corrupted, or not a bundle."""
 
@@ -66,6 +77,7 @@ def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True, skip_id
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
+            os.fchmod(handle.fileno(), _FILE_MODE)
             handle.write(data)
             handle.flush()
             if durable:

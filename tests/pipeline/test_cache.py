@@ -101,3 +101,20 @@ def test_parallel_batch_gives_the_same_outputs(tmp_path: Path, cache_dir: Path, 
         a = (tmp_path / "serial" / f.stem / f"{f.stem}.bvh").read_bytes()
         b = (tmp_path / "parallel" / f.stem / f"{f.stem}.bvh").read_bytes()
         assert a == b
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027])
+def test_outputs_and_cache_entries_get_the_umask_permissions(tmp_path: Path, umask: int) -> None:
+    """Written through temporary files, outputs must still get open()'s permissions (0666 less
+    the umask), not mkstemp's 0600 that would hide them from the rest of a farm or studio."""
+    import subprocess
+    import sys
+
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "mocap.pipeline.cli", "run", FILES[1], "-o", out, "--cache-dir", cache,
+                           "--set", 'pipeline.stages=["import","map","export"]'],
+                          capture_output=True, text=True, timeout=600, preexec_fn=lambda: os.umask(umask))
+    assert done.returncode == 0, done.stderr
+    written = [p for p in [*out.rglob("*"), *cache.rglob("*")] if p.is_file()]
+    assert len(written) >= 5  # a BVH, report.json, summary.json and the cache's entries
+    assert {oct(p.stat().st_mode & 0o777) for p in written} == {oct(0o666 & ~umask)}
