@@ -6,11 +6,14 @@ SOURCES := pyproject.toml setup.py converters/_bvhscan.c
 
 .PHONY: demo test bench clean
 
-# The package, editable, with its C scanner built in place.
+# The package, editable, with its C scanner built in place, and its modules compiled once (an
+# editable install leaves that to the first import, which redoes it on every start when
+# PYTHONDONTWRITEBYTECODE is set).
 $(VENV)/.base: $(SOURCES)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip setuptools wheel
 	$(PY) -m pip install --quiet -e .
+	$(PY) -m compileall -q pipeline converters stages configs > /dev/null
 	@touch $@
 
 # Test dependencies: Blender's bpy (about 370 MB) as an independent oracle of every format, and

@@ -1,12 +1,18 @@
 """Batch throughput: a folder of 42 clips (the corpus BVH files repeated under other names) through
 the default pipeline with -j 1 and -j 2, then again with every stage in the cache, in one run.
 
-Prints each run's wall time and, as its last line, ``speedup_j2=<x> cached_speedup=<y>
-cached_speedup_j2=<z>`` (goals: at least 1.7 and at least 20): the cached run against the first
--j 1 run, and against the first -j 2 run. Each configuration gets its own fresh cache folder so
-the first runs compute everything; the cached run repeats the -j 2 run on its warm cache (into a
-fresh output folder, so every output file is written again). A cached run's time is mostly the
-interpreter's start and imports (about 0.3 s) and writing the outputs.
+Prints each run's wall time and, as its last line, ``speedup_j2=<x> rerun_speedup=<y>
+cached_speedup=<z> cached_speedup_j2=<w>`` (goals: at least 1.7 and at least 20). Each
+configuration gets its own fresh cache folder so the first runs compute everything. Then:
+
+- the rerun repeats the first -j 2 command as it was (same output folder): every stage comes from
+  the cache and outputs that are already current are left alone; ``rerun_speedup`` is against
+  that first -j 2 run;
+- the cached run repeats it into a fresh output folder, so every output file is written again;
+  ``cached_speedup`` is against the first -j 1 run, ``cached_speedup_j2`` against the first -j 2.
+
+A cached run's time is mostly the interpreter's start and imports (about 0.25 s) and, into a fresh
+folder, writing the outputs.
 
 Usage: python benchmarks/batch_scaling.py [--clips N]
 """
@@ -47,12 +53,14 @@ def main() -> int:
             shutil.copyfile(DATA / SOURCES[i % len(SOURCES)], folder / f"take{i:03d}.bvh")
         one, _ = run(folder, root / "out1", root / "cache1", 1)
         two, _ = run(folder, root / "out2", root / "cache2", 2)
+        rerun, _ = run(folder, root / "out2", root / "cache2", 2)
         cached, summary = run(folder, root / "out3", root / "cache2", 2)
     print(f"{args.clips} clips, default pipeline (import, map, track, export)")
     print(f"  -j 1            {one:8.2f} s")
     print(f"  -j 2            {two:8.2f} s")
+    print(f"  -j 2, rerun     {rerun:8.2f} s   (the same command again)")
     print(f"  -j 2, cached    {cached:8.2f} s   ({summary['stage_runs']['cached']} of {summary['stage_runs']['cached'] + summary['stage_runs']['computed']} stage runs from the cache)")
-    print(f"speedup_j2={one / two:.2f} cached_speedup={one / cached:.1f} cached_speedup_j2={two / cached:.1f}")
+    print(f"speedup_j2={one / two:.2f} rerun_speedup={two / rerun:.1f} cached_speedup={one / cached:.1f} cached_speedup_j2={two / cached:.1f}")
     return 0
 
 

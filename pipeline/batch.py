@@ -12,7 +12,6 @@ import json
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -182,6 +181,8 @@ def _run_parallel(
                 path, label = futures[future]
                 take(label, path, future.result)
     else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed  # not loaded by a cached rerun
+
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             pool_futures = {pool.submit(_worker, *args): (path, label) for args, path, label in zip(arguments, inputs, labels)}
             for done in as_completed(pool_futures):

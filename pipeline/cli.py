@@ -167,12 +167,22 @@ class _PlainConsole:
 
             Console(file=self.stream, highlight=False, soft_wrap=True, width=200).print(text)
             return
-        if markup:
+        if markup and "[" in text:
             from rich.markup import render
 
             text = render(text).plain
         self.stream.write(text + "\n")
         self.stream.flush()
+
+
+def _labelled(console: Any, style: str, label: str, text: str) -> None:
+    """One line: a coloured label, then ``text`` as it is (never read as markup)."""
+    if isinstance(console, _PlainConsole):
+        console.print(f"{label} {text}", markup=False)
+    else:
+        from rich.markup import escape
+
+        console.print(f"[{style}]{label}[/{style}] {escape(text)}", markup=True, highlight=False)
 
 
 def _console(stderr: bool = False) -> Any:
@@ -238,11 +248,11 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
         nonlocal finished
         if result.status != "ok":
             reason = result.reason if result.reason.startswith(f"{result.stage}: ") else f"{result.stage}: {result.reason}"
-            err.print(f"[red]FAILED[/red] {result.input}: {reason}", markup=True, highlight=False)
+            _labelled(err, "red", "FAILED", f"{result.input}: {reason}")
             if args.debug and result.traceback:
                 err.print(result.traceback, markup=False)
         for line in result.warnings:
-            err.print(f"[yellow]warning[/yellow] {result.clip}: {line}", markup=True, highlight=False)
+            _labelled(err, "yellow", "warning", f"{result.clip}: {line}")
         if log_json is not None:
             log_json.write(json.dumps({"event": "clip", **result.to_json()}) + "\n")
             log_json.flush()
@@ -281,19 +291,30 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
 def _print_summary(console: Any, batch: Any, out_dir: Path, shard: tuple[int, int] | None = None) -> None:
     from .batch import summary_name
 
-    from rich.table import Table
-
-    table = Table(title=None, show_edge=False, pad_edge=False)
-    for column in ("clip", "status", "frames", "fps", "stages", "seconds"):
-        table.add_column(column, justify="right" if column in ("frames", "fps", "seconds") else "left")
+    columns = ("clip", "status", "frames", "fps", "stages", "seconds")
+    right = {"frames", "fps", "seconds"}
+    rows = []
     for clip in batch.clips:
         cached = sum(s.cached for s in clip.stages)
         stages = f"{len(clip.stages)} ({cached} cached)" if clip.stages else "-"
         status = "ok" if clip.status == "ok" else f"FAILED at {clip.stage}"
         frames = str(clip.motion.get("frames", "")) if clip.motion else ""
         fps = f"{clip.motion['fps']:.6g}" if clip.motion.get("fps") else ""
-        table.add_row(clip.clip, status, frames, fps, stages, f"{clip.seconds:.3f}")
-    console.print(table)
+        rows.append((clip.clip, status, frames, fps, stages, f"{clip.seconds:.3f}"))
+    if isinstance(console, _PlainConsole):  # a log: aligned plain columns, without loading rich
+        widths = [max([len(column)] + [len(row[i]) for row in rows]) for i, column in enumerate(columns)]
+        for row in [columns, *rows]:
+            cells = [cell.rjust(w) if name in right else cell.ljust(w) for cell, w, name in zip(row, widths, columns)]
+            console.print(" | ".join(cells).rstrip(), markup=False)
+    else:
+        from rich.table import Table
+
+        table = Table(title=None, show_edge=False, pad_edge=False)
+        for column in columns:
+            table.add_column(column, justify="right" if column in right else "left")
+        for row in rows:
+            table.add_row(*row)
+        console.print(table)
     ok = len(batch.clips) - len(batch.failed)
     if len(batch.clips) <= 10:
         for clip in batch.clips:

@@ -13,7 +13,7 @@ import json
 import time
 import traceback
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -26,7 +26,7 @@ from .errors import MocapError
 from .registry import get_stage
 from .stage import InputFile, Stage, StageContext
 
-__all__ = ["StageRecord", "ClipResult", "run_input", "run_input_if_cached", "output_dir_name"]
+__all__ = ["StageRecord", "ClipResult", "run_input", "run_input_if_cached", "output_dir_name", "readable_json"]
 
 
 @dataclass
@@ -56,10 +56,13 @@ class ClipResult:
     traceback: str | None = None
 
     def to_json(self) -> dict[str, Any]:
-        data = asdict(self)
+        """The result as JSON values. Shallow: the lists and reports are shared, not copied
+        (``dataclasses.asdict`` deep-copies every value, which was most of a cached clip's time)."""
+        data = {name: getattr(self, name) for name in self.__dataclass_fields__ if name != "reports"}
+        data["stages"] = [vars(record).copy() for record in self.stages]
         if data["traceback"] is None:
             del data["traceback"]
-        data.update(data.pop("reports"))
+        data.update(self.reports)
         return data
 
 
@@ -349,9 +352,24 @@ def _write_report(folder: Path, result: ClipResult, output_state: Mapping[str, A
     if output_state is not None:
         data["output_state"] = output_state
     try:
-        atomic_write_bytes(folder / "report.json", json.dumps(data, indent=2).encode("utf-8"), durable=False)
+        atomic_write_bytes(folder / "report.json", readable_json(data).encode("utf-8"), durable=False)
     except OSError:
         pass  # the summary still carries the result
+
+
+def readable_json(value: Any, depth: int = 2, _level: int = 0) -> str:
+    """JSON text indented two spaces for the first ``depth`` levels of objects and arrays, each
+    deeper value on one line. Reads like ``json.dumps(indent=2)`` where it matters, but deeper
+    values go through json's C encoder (``indent`` alone makes json use its Python one, ten times
+    slower)."""
+    pad = "  " * _level
+    if _level < depth and isinstance(value, Mapping) and value:
+        items = [f"{pad}  {json.dumps(str(key))}: {readable_json(item, depth, _level + 1)}" for key, item in value.items()]
+        return "{\n" + ",\n".join(items) + f"\n{pad}}}"
+    if _level < depth and isinstance(value, list | tuple) and value:
+        items = [f"{pad}  {readable_json(item, depth, _level + 1)}" for item in value]
+        return "[\n" + ",\n".join(items) + f"\n{pad}]"
+    return json.dumps(value)
 
 
 def results_from_json(items: list[Mapping[str, Any]]) -> list[ClipResult]:
