@@ -7,6 +7,8 @@ store it without pickle. Built-in kinds:
 - ``"motion"``: one :class:`~mocap.pipeline.Motion`.
 - ``"files"``: :class:`FileSet`, named output files (the ``export`` stage's output).
 - ``"report"``: :class:`Report`, JSON facts a stage adds to the clip's report.json under its name.
+- ``"trace"``: :class:`Trace`, series over a simulation (the ``track`` stage's levels, root-assist
+  force and ground contacts, which the ``preview`` stage plots).
 
 A plug-in package adds a kind with :func:`register_artifact`.
 """
@@ -15,7 +17,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 from types import MappingProxyType
 from typing import Any
@@ -28,7 +30,7 @@ from .mesh import SkinnedMesh
 from .motion import Motion, SourceInfo
 from .skeleton import Skeleton
 
-__all__ = ["Clips", "FileSet", "Report", "register_artifact", "encode_artifacts", "decode_artifacts", "artifact_kind"]
+__all__ = ["Clips", "FileSet", "Report", "Trace", "register_artifact", "encode_artifacts", "decode_artifacts", "artifact_kind"]
 
 
 @dataclass(frozen=True)
@@ -52,15 +54,57 @@ class Clips:
 
 @dataclass(frozen=True)
 class FileSet:
-    """Output files by name (``"walk.bvh"``), as bytes."""
+    """Output files by relative path (``"walk.bvh"``, ``"preview/walk.0001.png"``), as bytes.
+
+    Paths use ``/``, have no empty, ``.`` or ``..`` parts and never start at the root, so every
+    file lands inside the clip's output folder.
+    """
 
     files: Mapping[str, bytes]
 
     def __post_init__(self) -> None:
         for name in self.files:
-            if not name or "/" in name or "\\" in name or name in (".", ".."):
-                raise MocapError(f"file set: invalid file name {name!r}")
+            parts = name.split("/") if isinstance(name, str) else [""]
+            if "\\" in name or any(part in ("", ".", "..") for part in parts) or ":" in parts[0]:
+                raise MocapError(f"file set: invalid file name {name!r}; expected a relative path such as 'walk.bvh' or 'preview/walk.0001.png'")
         object.__setattr__(self, "files", MappingProxyType(dict(self.files)))
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Series recorded over a simulation: row i is at ``i * dt_s`` seconds.
+
+    Attributes:
+        dt_s: seconds between rows.
+        series: name -> array, rows first: ``(T,)`` or ``(T, K)``.
+        columns: for a 2-D series, the names of its K columns (``"ground_contact"``: the bones).
+    """
+
+    dt_s: float
+    series: Mapping[str, np.ndarray]
+    columns: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.dt_s > 0:
+            raise MocapError(f"trace: expected dt_s > 0, got {self.dt_s}")
+        rows = {name: np.asarray(value).shape[0] if np.asarray(value).ndim else -1 for name, value in self.series.items()}
+        if len(set(rows.values())) > 1 or -1 in rows.values():
+            raise MocapError(f"trace: expected every series to have the same number of rows, got {rows}")
+        for name, labels in self.columns.items():
+            value = np.asarray(self.series.get(name))
+            if value.ndim != 2 or value.shape[1] != len(labels):
+                raise MocapError(f"trace: columns of {name!r}: expected a (T, {len(labels)}) series, got shape {value.shape}")
+        series = {}
+        for name, value in self.series.items():
+            array = np.array(value)
+            array.setflags(write=False)
+            series[name] = array
+        object.__setattr__(self, "series", MappingProxyType(series))
+        object.__setattr__(self, "columns", MappingProxyType({k: tuple(v) for k, v in self.columns.items()}))
+
+    @property
+    def rows(self) -> int:
+        return int(next(iter(self.series.values())).shape[0]) if self.series else 0
 
 
 @dataclass(frozen=True)
@@ -226,6 +270,16 @@ def _decode_files(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.
     return FileSet({name: files[prefix + name] for name in meta["names"]})
 
 
+def _encode_trace(trace: Trace, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+    meta.update(dt_s=trace.dt_s, names=sorted(trace.series), columns={k: list(v) for k, v in trace.columns.items()})
+    for name, value in trace.series.items():
+        arrays[prefix + name] = value
+
+
+def _decode_trace(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Trace:
+    return Trace(dt_s=float(meta["dt_s"]), series={n: arrays[prefix + n] for n in meta["names"]}, columns={k: tuple(v) for k, v in meta["columns"].items()})
+
+
 def _encode_report(report: Report, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
     meta["data"] = dict(report.data)
 
@@ -238,3 +292,4 @@ register_artifact("motion", Motion, _encode_motion, _decode_motion)
 register_artifact("report", Report, _encode_report, _decode_report)
 register_artifact("clips", Clips, _encode_clips, _decode_clips)
 register_artifact("files", FileSet, _encode_files, _decode_files)
+register_artifact("trace", Trace, _encode_trace, _decode_trace)

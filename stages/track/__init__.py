@@ -3,12 +3,15 @@
 Modules: :mod:`.body` (the MuJoCo character from the rig preset), :mod:`.reference` (joint targets
 at the control rate), :mod:`.simulate` (the control loop and its levels), :mod:`.output` (states
 back to a rig Motion). The stage consumes the rig motion (``rig`` from a map stage, or the imported
-``source`` when it already is on the 18-bone rig) and produces the simulated motion as ``rig`` and
-a ``tracking`` report that lands in report.json.
+``source`` when it already is on the 18-bone rig) and produces the simulated motion as ``rig``, a
+``tracking`` report that lands in report.json, a ``trace`` (per control tick: the tracking level,
+the root assist's force and which bones touch the ground) and the tracked motion as ``reference``
+(both for the ``preview`` stage).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -20,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from mocap.pipeline import rotations as rot
-from mocap.pipeline.artifacts import Report
+from mocap.pipeline.artifacts import Report, Trace
 from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
 from mocap.pipeline.errors import ConfigError, StageError
 from mocap.pipeline.motion import Motion
@@ -190,9 +193,9 @@ class TrackStage(Stage):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
     name = "track"
-    version = "1"
+    version = "2"  # 2: also the trace (levels, assist force, contacts) and the tracked reference
     consumes = ("rig", "source")
-    produces = ("rig", "tracking")
+    produces = ("rig", "tracking", "trace", "reference")
     Config = TrackConfig
 
     def inputs_for(self, config: TrackConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
@@ -254,7 +257,13 @@ class TrackStage(Stage):
         for bone, count in zip(character.bones, np.bincount(character.dof_bone, weights=reference.clamped, minlength=len(character.bones))):
             if count:
                 context.warn(f"track: the reference of {bone} left its joint limits on {int(count)} control ticks (clamped)")
-        return {"rig": simulated, "tracking": Report(report)}
+        trace = Trace(
+            dt_s=reference.dt,
+            series={"level": result.level_per_tick.astype(np.int8), "assist_force_n": result.assist_force_n, "ground_contact": result.ground_contact},
+            columns={"ground_contact": character.bones},
+        )
+        # The motion that was tracked, kept for the preview's ghost and plots (without its mesh).
+        return {"rig": simulated, "tracking": Report(report), "trace": trace, "reference": dataclasses.replace(motion, mesh=None)}
 
 
 def _tracking_report(character: Any, reference: Any, result: Any, timestep: float, config: TrackConfig, wall: float) -> dict[str, Any]:

@@ -15,6 +15,7 @@ clamped to the bone's limit. Parent and child bodies never collide (MuJoCo's par
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -121,8 +122,13 @@ def _add_geom(rig: Rig, bone: Bone, body: mujoco.MjsBody, rgba: list[float]) -> 
     body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=_mj(start) + _mj(end), size=[shape.radius_m, 0, 0], **common)
 
 
-def build_character(rig: Rig, *, timestep_s: float, ground_friction: float = 1.0) -> Character:
-    """Compile ``rig`` into a MuJoCo model (implicitfast integrator, ground plane, servos)."""
+def build_character(rig: Rig, *, timestep_s: float, ground_friction: float = 1.0,
+                    decorate: Callable[[mujoco.MjSpec], None] | None = None) -> Character:
+    """Compile ``rig`` into a MuJoCo model (implicitfast integrator, ground plane, servos).
+
+    ``decorate`` may change the spec before it is compiled: the preview adds its floor texture,
+    lights and offscreen buffer size. It must not add bodies or joints.
+    """
     spec = mujoco.MjSpec()
     spec.modelname = f"mocap_{rig.name}"
     spec.option.timestep = timestep_s
@@ -174,6 +180,8 @@ def build_character(rig: Rig, *, timestep_s: float, ground_friction: float = 1.0
         actuator.forcerange = [-1.0, 1.0]
     for a, b in _excluded_pairs(rig):
         spec.add_exclude(bodyname1=a, bodyname2=b)
+    if decorate is not None:
+        decorate(spec)
     try:
         model = spec.compile()
     except ValueError as exc:

@@ -98,6 +98,8 @@ class Result:
     level_per_tick: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     peak_deviation: dict[str, float] = field(default_factory=dict)  # segment -> largest v_d (rad/s)
     foot_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=bool))
+    ground_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))  # (T, B) bone on the ground
+    assist_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the root assist's force
 
 
 def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
@@ -174,6 +176,8 @@ def simulate(
     result = Result(qpos=np.zeros((ticks, model.nq)))
     result.level_per_tick = np.ones(ticks, dtype=int)
     result.foot_contact = np.zeros((ticks, 2), dtype=bool)
+    result.ground_contact = np.zeros((ticks, model.nbody - 1), dtype=bool)
+    result.assist_force_n = np.zeros(ticks)
     active: dict[str, float] = {}  # segment -> time its deviation settled (-1 while unsettled)
     torso_on = False
     level = 1
@@ -291,6 +295,7 @@ def simulate(
             norm = math.sqrt(fx * fx + fy * fy + fz * fz)
             impulse += norm * dt
             force_sum += norm
+            result.assist_force_n[tick] = norm
         result.qpos[tick] = data.qpos
         result.level_per_tick[tick] = level
         if data.ncon:  # first ground touch per bone, feet on the ground, penetration
@@ -300,6 +305,7 @@ def simulate(
             if on_ground.any():
                 result.max_penetration_m = max(result.max_penetration_m, float(-data.contact.dist[on_ground].min()))
                 touching = set(model.geom_bodyid[np.where(g1 == ground, g2, g1)[on_ground]].tolist())
+                result.ground_contact[tick, [b - 1 for b in touching]] = True
                 result.foot_contact[tick, 0] = feet[0] in touching
                 result.foot_contact[tick, 1] = feet[1] in touching
                 for body in touching.difference(feet):
