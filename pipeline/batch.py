@@ -21,9 +21,10 @@ from .cache import Cache
 from .config import Settings, load_settings
 from .errors import UsageError
 from .registry import readable_extensions
+from .report_html import clip_metrics, index_page
 from .runner import ClipResult, results_from_json, run_input, run_input_if_cached
 
-__all__ = ["collect_inputs", "assign_labels", "shard_of", "shard_inputs", "summary_name", "BatchResult", "run_batch"]
+__all__ = ["collect_inputs", "assign_labels", "shard_of", "shard_inputs", "summary_name", "index_name", "BatchResult", "run_batch"]
 
 
 def collect_inputs(items: Sequence[str | Path]) -> list[Path]:
@@ -86,6 +87,11 @@ def shard_inputs(inputs: Sequence[Path], shard: tuple[int, int] | None) -> tuple
     return [inputs[k] for k in chosen], [labels[k] for k in chosen]
 
 
+def index_name(shard: tuple[int, int] | None) -> str:
+    """``index.html``, or ``index-shard-I-of-N.html`` for one shard of a run."""
+    return "index.html" if shard is None else f"index-shard-{shard[0]}-of-{shard[1]}.html"
+
+
 def summary_name(shard: tuple[int, int] | None) -> str:
     """``summary.json``, or ``summary-shard-I-of-N.json`` for one shard of a run."""
     return "summary.json" if shard is None else f"summary-shard-{shard[0]}-of-{shard[1]}.json"
@@ -125,6 +131,7 @@ class BatchResult:
                     "seconds": round(c.seconds, 6),
                     "outputs": [f"{c.clip}/{o}" for o in c.outputs],
                     "cached_stages": [s.name for s in c.stages if s.cached],
+                    "metrics": clip_metrics({**c.reports, "motion": c.motion, "warnings": c.warnings}),
                 }
                 for c in self.clips
             ],
@@ -238,5 +245,7 @@ def run_batch(
             done.update(_run_parallel(arguments, [l for _, l in pending], [p for p, _ in pending], jobs, executor, scheduler, on_result))
         clips = [r for label in labels for r in done.get(label, [])]
     batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started)
-    atomic_write_bytes(out_root / summary_name(shard), json.dumps(batch.summary(), indent=2).encode("utf-8"), durable=False)
+    summary = batch.summary()
+    atomic_write_bytes(out_root / summary_name(shard), json.dumps(summary, indent=2).encode("utf-8"), durable=False)
+    atomic_write_bytes(out_root / index_name(shard), index_page(summary).encode("utf-8"), durable=False)
     return batch

@@ -44,6 +44,23 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
 
 
+def _preview_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preview", action="store_true",
+                        help="add the preview stage: rendered frames, contact sheet and GIF per clip, plots in report.html")
+
+
+def _with_preview(args: argparse.Namespace) -> None:
+    """``--preview``: the configured stages with ``preview`` appended, as one more override (so
+    workers, farm tasks and the cache see the same pipeline)."""
+    if not getattr(args, "preview", False):
+        return
+    from .config import load_settings
+
+    stages = list(load_settings(args.config, args.overrides).pipeline.stages)
+    if "preview" not in stages:
+        args.overrides = [*args.overrides, "pipeline.stages=" + json.dumps([*stages, "preview"])]
+
+
 def _cache_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache-dir", type=Path, metavar="DIR",
                         help="cache folder (default: pipeline.cache_dir, $MOCAP_CACHE_DIR or ~/.cache/mocap)")
@@ -64,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="run the default pipeline on the built-in walk (no input needed)")
     demo.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
+    _preview_option(demo)
     _common(demo)
     _cache_options(demo)
 
@@ -72,13 +90,14 @@ def build_parser() -> argparse.ArgumentParser:
                                      "Writes OUT/<clip>/<clip>.<ext>, OUT/<clip>/report.json and OUT/summary.json.")
     run.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
     run.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
-    run.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes (default 1; 0 = one per core)")
+    run.add_argument("-j", "--jobs", type=int, default=0, metavar="N", help="worker processes (default 0: one per core)")
     run.add_argument("--shard", metavar="I/N", help="process only the I-th of N deterministic shards of the inputs (farm task arrays)")
     run.add_argument("--executor", choices=["local", "dask"], default="local",
                      help="local: a pool of -j worker processes (default); dask: a Dask cluster")
     run.add_argument("--log-json", type=Path, metavar="FILE", help="also write one JSON line per finished clip (and a last summary line) to FILE")
     run.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                      help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
+    _preview_option(run)
     _common(run)
     _cache_options(run)
 
@@ -94,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         job.add_argument("--out", type=Path, metavar="DIR", help="where the results go (default JOB_DIR/out)")
         job.add_argument("--tasks", type=int, default=0, metavar="N", help="shards, one task each (default: one per input, at most 64)")
         job.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes per task")
+        _preview_option(job)
         _common(job)
         _cache_options(job)
     merge = farm_sub.add_parser("merge", help="OUT/summary.json from the shards' summaries")
@@ -210,6 +230,7 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     from .batch import run_batch
     from .config import load_settings
 
+    _with_preview(args)
     settings = load_settings(args.config, args.overrides)
     cache = _cache_for(args, settings)
     requested = getattr(args, "jobs", 1)
@@ -391,7 +412,9 @@ def _cmd_stage(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         for name, data in files.files.items():
             atomic_write_bytes(args.out / name, data)
-        print(f"{args.name}: wrote {', '.join(sorted(files.files))} to {args.out}/")
+        names = sorted(files.files)
+        listed = ", ".join(names) if len(names) <= 8 else f"{len(names)} files ({', '.join(n for n in names if '/' not in n)}, ...)"
+        print(f"{args.name}: wrote {listed} to {args.out}/")
         return 0
     write_bundle(encode_artifacts(state), args.out)
     print(f"{args.name}: wrote {args.out} ({', '.join(sorted(state))})")
@@ -551,6 +574,7 @@ def _cmd_farm(args: argparse.Namespace) -> int:
     inputs = collect_inputs(args.inputs)
     if not inputs:
         raise UsageError(f"no readable files in {', '.join(args.inputs)}")
+    _with_preview(args)
     tasks = args.tasks or min(len(inputs), 64)
     if tasks < 1:
         raise UsageError(f"--tasks: expected a positive number of shards, got {args.tasks}")

@@ -19,6 +19,7 @@ from typing import Any
 
 from .batch import summary_name
 from .bundle import atomic_write_bytes
+from .report_html import index_page
 from .errors import UsageError
 
 __all__ = ["openjd_template", "deadline_files", "merge_summaries"]
@@ -79,7 +80,8 @@ def deadline_files(inputs: Sequence[Path], out: Path, tasks: int, options: Seque
 
 
 def merge_summaries(out: Path, shards: int) -> dict[str, Any]:
-    """OUT/summary.json from OUT/summary-shard-I-of-N.json, I = 1..N; every shard must be there."""
+    """OUT/summary.json (and index.html) from OUT/summary-shard-I-of-N.json, I = 1..N; every shard
+    must be there."""
     parts = []
     for index in range(1, shards + 1):
         path = out / summary_name((index, shards))
@@ -93,4 +95,5 @@ def merge_summaries(out: Path, shards: int) -> dict[str, Any]:
     merged["failures"] = [f for p in parts for f in p["failures"]]
     merged["results"] = sorted((r for p in parts for r in p["results"]), key=lambda r: r["clip"])
     atomic_write_bytes(out / "summary.json", json.dumps(merged, indent=2).encode("utf-8"), durable=False)
+    atomic_write_bytes(out / "index.html", index_page(merged).encode("utf-8"), durable=False)
     return merged

@@ -24,9 +24,13 @@ from .cache import Cache, stage_key
 from .config import Settings
 from .errors import MocapError
 from .registry import get_stage
+from .report_html import clip_page, timeline_from_json
 from .stage import InputFile, Stage, StageContext
 
 __all__ = ["StageRecord", "ClipResult", "run_input", "run_input_if_cached", "output_dir_name", "readable_json"]
+
+
+_TIMELINE = "preview/timeline.json"  # the preview stage's series, plotted in report.html
 
 
 @dataclass
@@ -348,11 +352,19 @@ def _run_input_stages(
 
 
 def _write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None) -> None:
+    """report.json, and report.html beside it (with the preview's plots when it made them)."""
     data = result.to_json()
     if output_state is not None:
         data["output_state"] = output_state
+    timeline = None
+    if _TIMELINE in result.outputs:
+        try:
+            timeline = timeline_from_json((folder / _TIMELINE).read_bytes())
+        except OSError:
+            pass
     try:
         atomic_write_bytes(folder / "report.json", readable_json(data).encode("utf-8"), durable=False)
+        atomic_write_bytes(folder / "report.html", clip_page(data, timeline).encode("utf-8"), durable=False, skip_identical=True)
     except OSError:
         pass  # the summary still carries the result
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -29,3 +30,23 @@ def run_cli(*args: str | os.PathLike[str], env: dict[str, str] | None = None, cw
 @pytest.fixture
 def cache_dir(tmp_path: Path) -> Path:
     return tmp_path / "cache"
+
+
+WALK = REPO / "configs" / "motions" / "walk.bvh"
+CMU_WALK = BVH_DIR / "cmu_cgspeed_02_01_walk.bvh"
+
+
+@pytest.fixture(scope="session")
+def preview_batch(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``mocap run --preview`` on the demo walk, a CMU walk and a truncated BVH (which fails): the
+    output folder, with its previews, report.html pages and index.html."""
+    root = tmp_path_factory.mktemp("preview_batch")
+    broken = root / "inputs" / "truncated_take.bvh"
+    broken.parent.mkdir()
+    broken.write_bytes(CMU_WALK.read_bytes()[:700])
+    out = root / "out"
+    done = run_cli("run", WALK, CMU_WALK, broken, "-o", out, "--no-cache", "-j", "2", "--preview")
+    assert done.returncode == 1, done.stderr  # one input failed, the others are done
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["succeeded"], summary["failed"]) == (2, 1), summary["failures"]
+    return out

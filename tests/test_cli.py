@@ -77,7 +77,7 @@ def test_usage_errors_exit_2(tmp_path: Path) -> None:
     bad = run_cli("stage", "export", junk, "-o", tmp_path / "x")
     assert bad.returncode == 2 and "expected an intermediate written by `mocap stage`" in bad.stderr
     unknown = run_cli("stage", "smooth", RUN, "-o", tmp_path / "x.mcb")
-    assert unknown.returncode == 2 and "Invalid stage 'smooth': not installed. Available stages: ['export', 'import', 'map', 'track']" in unknown.stderr
+    assert unknown.returncode == 2 and "Invalid stage 'smooth': not installed. Available stages: ['export', 'import', 'map', 'preview', 'track']" in unknown.stderr
 
 
 def test_debug_shows_the_traceback_only_when_asked(tmp_path: Path) -> None:

@@ -92,7 +92,7 @@ def test_the_pipeline_writes_glb_and_gltf(tmp_path: Path) -> None:
     out = tmp_path / "out"
     result = run_cli("run", REPO / "configs" / "motions" / "walk.bvh", "-o", out, "--no-cache", "--set", 'stages.export.formats=["glb","gltf"]')
     assert result.returncode == 0, result.stderr
-    assert sorted(p.name for p in (out / "walk").iterdir() if p.name != "report.json") == ["walk.bin", "walk.glb", "walk.gltf"]
+    assert sorted(p.name for p in (out / "walk").iterdir() if not p.name.startswith("report.")) == ["walk.bin", "walk.glb", "walk.gltf"]
     for name in ("walk.glb", "walk.gltf"):
         assert validate(out / "walk" / name)["issues"]["numErrors"] == 0
 

@@ -57,7 +57,7 @@ def test_invalid_settings_say_what_is_expected(override: str, message: str) -> N
 
 
 def test_stage_not_installed_names_the_available_ones() -> None:
-    with pytest.raises(ConfigError, match=r"Invalid stage 'smooth': not installed. Available stages: \['export', 'import', 'map', 'track'\]"):
+    with pytest.raises(ConfigError, match=r"Invalid stage 'smooth': not installed. Available stages: \['export', 'import', 'map', 'preview', 'track'\]"):
         load_settings([], ['pipeline.stages=["import", "smooth", "track", "export"]'])
 
 
@@ -65,7 +65,7 @@ def test_cli_config_errors_exit_2_with_one_line(tmp_path: Path) -> None:
     result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "out", "--set", 'pipeline.stages=["import","smooth","export"]')
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0
-    assert "Invalid stage 'smooth': not installed. Available stages: ['export', 'import', 'map', 'track']" in result.stderr
+    assert "Invalid stage 'smooth': not installed. Available stages: ['export', 'import', 'map', 'preview', 'track']" in result.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text("[stages.export\n")
     result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "out", "-c", bad)
