@@ -6,6 +6,22 @@ SOURCES := pyproject.toml setup.py converters/_bvhscan.c
 
 .PHONY: demo test bench clean
 
+# Debian packages: Mesa's EGL for the preview's headless rendering, Chromium and its driver for the
+# tests that open the HTML reports. Installed when missing (as root, or through sudo); on a system
+# without apt, install the equivalents yourself.
+SYSTEM_RENDER := libegl1 libegl-mesa0 libgl1-mesa-dri
+SYSTEM_TEST   := $(SYSTEM_RENDER) chromium chromium-driver
+define system_packages
+	@if command -v dpkg >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then \
+	  missing=$$(for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	  if [ -n "$$missing" ]; then \
+	    echo "installing Debian packages:" $$missing; \
+	    if [ "$$(id -u)" = 0 ]; then sudo=; else sudo=sudo; fi; \
+	    $$sudo apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$sudo apt-get install -y -qq --no-install-recommends $$missing > /dev/null; \
+	  fi; \
+	else echo "not a Debian system: install EGL (Mesa) and, for the tests, Chromium and ChromeDriver yourself"; fi
+endef
+
 # The package, editable, with its C scanner built in place, and its modules compiled once (an
 # editable install leaves that to the first import, which redoes it on every start when
 # PYTHONDONTWRITEBYTECODE is set).
@@ -20,16 +36,21 @@ $(VENV)/.base: $(SOURCES)
 # the Khronos glTF Validator (npm) for the glTF writer.
 GLTF_VALIDATOR := gltf-validator@2.0.0-dev.3.10
 $(VENV)/.test: $(VENV)/.base
+	$(call system_packages,$(SYSTEM_TEST))
 	$(PY) -m pip install --quiet -e ".[test,oracle]"
 	mkdir -p $(VENV)/node && npm install --prefix $(VENV)/node --silent --no-audit --no-fund $(GLTF_VALIDATOR)
 	@touch $@
 
-$(VENV)/.bench: $(VENV)/.base
+$(VENV)/.bench: $(VENV)/.render
 	$(PY) -m pip install --quiet -e ".[bench]"
 	@touch $@
 
-demo: $(VENV)/.base
-	$(VENV)/bin/mocap demo -o demo-out
+$(VENV)/.render: $(VENV)/.base
+	$(call system_packages,$(SYSTEM_RENDER))
+	@touch $@
+
+demo: $(VENV)/.render
+	$(VENV)/bin/mocap demo -o demo-out --preview
 
 test: $(VENV)/.test
 	$(PY) -m pytest
@@ -38,6 +59,7 @@ bench: $(VENV)/.bench
 	$(PY) benchmarks/bvh_read.py
 	$(PY) benchmarks/cache_rerun.py
 	$(PY) benchmarks/track_speed.py
+	$(PY) benchmarks/preview_speed.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo-out converters/*.so
