@@ -11,7 +11,7 @@ configuration gets its own fresh cache folder so the first runs compute everythi
 - the cached run repeats it into a fresh output folder, so every output file is written again;
   ``cached_speedup`` is against the first -j 1 run, ``cached_speedup_j2`` against the first -j 2.
 
-A cached run's time is mostly the interpreter's start and imports (about 0.25 s) and, into a fresh
+Each cached run is the best of three. A cached run's time is mostly the interpreter's start and imports (about 0.25 s) and, into a fresh
 folder, writing the outputs.
 
 Usage: python benchmarks/batch_scaling.py [--clips N]
@@ -53,8 +53,14 @@ def main() -> int:
             shutil.copyfile(DATA / SOURCES[i % len(SOURCES)], folder / f"take{i:03d}.bvh")
         one, _ = run(folder, root / "out1", root / "cache1", 1)
         two, _ = run(folder, root / "out2", root / "cache2", 2)
-        rerun, _ = run(folder, root / "out2", root / "cache2", 2)
-        cached, summary = run(folder, root / "out3", root / "cache2", 2)
+        # The cached runs take well under a second, where the machine's noise is a large part:
+        # each is timed three times and the best kept (the first runs are timed once).
+        rerun = min(run(folder, root / "out2", root / "cache2", 2)[0] for _ in range(3))
+        cached_runs = []
+        for k in range(3):
+            seconds, summary = run(folder, root / f"out3_{k}", root / "cache2", 2)
+            cached_runs.append(seconds)
+        cached = min(cached_runs)
     print(f"{args.clips} clips, default pipeline (import, map, track, export)")
     print(f"  -j 1            {one:8.2f} s")
     print(f"  -j 2            {two:8.2f} s")

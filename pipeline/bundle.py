@@ -18,8 +18,10 @@ import hashlib
 import io
 import json
 import os
+import struct
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -141,10 +143,52 @@ def _index(archive: zipfile.ZipFile, path: Path) -> dict[str, Any]:
     return index
 
 
+_LOCAL_HEADER = struct.Struct("<4sHHHHHIIIHH")  # a zip member's local header (APPNOTE 4.3.7)
+_END_RECORD = struct.Struct("<4sHHHHIIH")  # the end of central directory record (APPNOTE 4.3.16)
+
+
+def _first_member_index(path: Path) -> dict[str, Any] | None:
+    """The index read straight from the bundle's first member, where :func:`encode_bundle` puts
+    it (stored, sizes and CRC in its local header): a cache hit then reads one small piece of
+    the file instead of parsing the zip's central directory. ``None`` when the file is not laid
+    out that way (the caller then reads it as any zip)."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(_LOCAL_HEADER.size + len(_INDEX))
+            if len(head) < _LOCAL_HEADER.size:
+                return None
+            magic, _, flags, method, _, _, crc, size, plain, name_len, extra_len = _LOCAL_HEADER.unpack_from(head)
+            if magic != b"PK\x03\x04" or method != 0 or flags & 0x08 or size != plain or head[_LOCAL_HEADER.size:] != _INDEX.encode():
+                return None
+            handle.seek(_LOCAL_HEADER.size + name_len + extra_len)
+            data = handle.read(size)
+            # The end record must close the file where its central directory says: a cut or
+            # partly written file is then a miss here too, as it is for zipfile.
+            end = handle.seek(0, os.SEEK_END)
+            handle.seek(max(0, end - _END_RECORD.size))
+            tail = handle.read(_END_RECORD.size)
+    except OSError:
+        return None
+    if len(tail) != _END_RECORD.size:
+        return None
+    magic, _, _, _, _, directory_size, directory_offset, comment = _END_RECORD.unpack(tail)
+    if magic != b"PK\x05\x06" or comment != 0 or directory_offset + directory_size + _END_RECORD.size != end:
+        return None
+    if len(data) != size or zlib.crc32(data) != crc:
+        return None
+    try:
+        index = json.loads(data)
+    except ValueError:
+        return None
+    return index if isinstance(index, dict) and index.get("format") == _FORMAT else None
+
+
 def read_bundle_meta(path: Path) -> tuple[str, dict[str, Any]]:
     """``(kind, meta)`` of a bundle without reading its arrays or files."""
-    with _open(Path(path)) as archive:
-        index = _index(archive, Path(path))
+    index = _first_member_index(Path(path))
+    if index is None:
+        with _open(Path(path)) as archive:
+            index = _index(archive, Path(path))
     return str(index["kind"]), dict(index["meta"])
 
 

@@ -118,3 +118,28 @@ def test_outputs_and_cache_entries_get_the_umask_permissions(tmp_path: Path, uma
     written = [p for p in [*out.rglob("*"), *cache.rglob("*")] if p.is_file()]
     assert len(written) >= 5  # a BVH, report.json, summary.json and the cache's entries
     assert {oct(p.stat().st_mode & 0o777) for p in written} == {oct(0o666 & ~umask)}
+
+
+def test_bundle_metadata_reads_the_first_member_and_still_refuses_damaged_files(tmp_path: Path) -> None:
+    """read_bundle_meta takes the index from the file's first member, but only when the zip's end
+    record closes the file; a cut file is damaged, and a zip laid out otherwise is read as a zip."""
+    import zipfile
+
+    import numpy as np
+
+    from mocap.pipeline.bundle import Bundle, DamagedBundle, read_bundle, read_bundle_meta, write_bundle
+
+    path = tmp_path / "entry.mcb"
+    write_bundle(Bundle(kind="artifacts", meta={"answer": 42}, arrays={"a": np.arange(1000.0)}), path)
+    assert read_bundle_meta(path) == ("artifacts", {"answer": 42})
+    data = path.read_bytes()
+    for cut in (len(data) - 1, len(data) // 2, 200):
+        (tmp_path / "cut.mcb").write_bytes(data[:cut])
+        with pytest.raises(DamagedBundle):
+            read_bundle_meta(tmp_path / "cut.mcb")
+    # The same members with the index last: not the fast layout, read through zipfile.
+    with zipfile.ZipFile(path) as source, zipfile.ZipFile(tmp_path / "other.mcb", "w") as target:
+        for name in reversed(source.namelist()):
+            target.writestr(name, source.read(name))
+    assert read_bundle_meta(tmp_path / "other.mcb") == ("artifacts", {"answer": 42})
+    assert np.array_equal(read_bundle(tmp_path / "other.mcb").arrays["a"], np.arange(1000.0))
