@@ -71,6 +71,8 @@ class Assist:
     damping_ratio: float = 1.0
     orientation_kp: float = 1000.0
     orientation_kd: float = 150.0
+    orientation_firm: float = 4.0  # the orientation stiffness's multiple while the pelvis is on its reference
+    orientation_relax_m: float = 0.05  # horizontal drift at which it is back to orientation_kp
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -273,7 +275,12 @@ def simulate(
                 data.ctrl[nhinge:] = assist_ctrl[tick]
                 root_quat = data.qpos[3:7]
                 mujoco.mju_subQuat(err, reference.root_quat[tick], root_quat)
-                err *= assist.orientation_kp  # its damping is the root joint's, integrated implicitly
+                # Firm at level 1 while the pelvis is where the reference has it; back to the base
+                # stiffness as it falls behind (a stiff hold then fights the legs that must carry it
+                # on) and whenever a push is being taken (the body must give to it).
+                drift = math.hypot(float(data.qpos[0] - reference.root_pos[tick, 0]), float(data.qpos[1] - reference.root_pos[tick, 1]))
+                firm = max(0.0, 1.0 - drift / assist.orientation_relax_m) if level == 1 and not hit_now else 0.0  # never against a push
+                err *= assist.orientation_kp * (1.0 + (assist.orientation_firm - 1.0) * firm)  # damping: the root joint's, implicit
                 mujoco.mju_rotVecQuat(torque, err, root_quat)
                 tx, ty, tz = torque.tolist()
                 tnorm = math.sqrt(tx * tx + ty * ty + tz * tz)

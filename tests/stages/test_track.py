@@ -86,8 +86,8 @@ def test_walk_tracks_without_falling_and_repeats_exactly(walk) -> None:  # type:
     assert report["fall"] is None
     assert [level["level"] for level in report["levels"]] == [1]
     assert report["mpjpe_m"]["lower_body"] <= 0.05
-    assert report["mpjpe_m"]["upper_body"] <= 0.02
-    assert report["max_penetration_m"] <= 0.01
+    assert report["mpjpe_m"]["upper_body"] <= 0.01
+    assert report["max_penetration_m"] <= 0.005
     assert report["hip_height_ratio_min"] >= 0.7
     assert report["first_ground_contact"] == {}  # only the feet touch the ground
     assert 0 < report["root_assist"]["mean_fraction_of_weight"] < 1
