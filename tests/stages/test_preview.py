@@ -47,10 +47,19 @@ def character_mask(rgb: np.ndarray) -> np.ndarray:
     return mask
 
 
-def runs(flags: np.ndarray) -> int:
-    """How many runs of True, ignoring runs under 4 pixels (specks)."""
+def runs(flags: np.ndarray, bridge: int = 12) -> int:
+    """How many runs of True, ignoring runs under 4 pixels (specks) and joining runs less than
+    ``bridge`` pixels apart (a thin neck or wrist the colour test misses); the gaps between the
+    contact sheet's tiles are wider."""
     edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(np.int8), [0]])))
-    return int(sum(1 for a, b in zip(edges[::2], edges[1::2]) if b - a >= 4))
+    spans = [(a, b) for a, b in zip(edges[::2], edges[1::2]) if b - a >= 4]
+    merged: list[list[int]] = []
+    for a, b in spans:
+        if merged and a - merged[-1][1] < bridge:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
+    return len(merged)
 
 
 def bbox_height(mask: np.ndarray) -> int:

@@ -187,7 +187,7 @@ def test_strong_push_falls_the_way_it_was_pushed(walk, direction: str) -> None: 
         assert arms and min(arms) < contacts.get("neck", float("inf"))
 
 
-@pytest.mark.parametrize("direction", ["front", "left", "right"])
+@pytest.mark.parametrize("direction", ["front", "back", "left", "right"])
 def test_tracked_fall_protects_the_head_better_than_a_ragdoll(walk, direction: str) -> None:  # type: ignore[no-untyped-def]
     # Where and how fast the head lands is chaotic in the moment of the push, so the same push is
     # given at seven moments of the walk, and the braced fall must beat the ragdoll on each but at
@@ -204,14 +204,17 @@ def test_tracked_fall_protects_the_head_better_than_a_ragdoll(walk, direction: s
 
 def test_falling_references_brace_toward_the_fall() -> None:
     rest = load_rig().skeleton()
-    for direction, (axis, sign) in {"front": (2, 1), "back": (2, 1), "left": (0, 1), "right": (0, -1)}.items():
+    for direction, (axis, sign) in {"front": (2, 1), "back": (2, -1), "left": (0, 1), "right": (0, -1)}.items():
         (fall,) = read_bvh(REPO / "configs" / "motions" / f"fall_{direction}.bvh")
         assert fall.skeleton.names == rest.names and fall.duration_s >= 1.0
         pos, _ = forward_kinematics(fall)
         hands = [fall.skeleton.index(h) for h in ("left_hand", "right_hand")]
         reach = pos[-1, hands, axis] - pos[-1, 0, axis]
-        if direction == "back":  # tucked: hands forward by the knees, hips folded
-            assert np.all(reach > 0.1)
+        if direction == "back":  # a deep squat, the trunk upright, both hands back to take the landing
+            assert np.all(reach < -0.1)
+            knees = [fall.skeleton.index(k) for k in ("left_lower_leg", "right_lower_leg")]
+            assert np.all(pos[-1, knees, 2] - pos[-1, 0, 2] > 0.3)  # the thighs forward: hips folded
+            assert pos[-1, fall.skeleton.index("neck"), 2] - pos[-1, 0, 2] < 0.1  # not leaning over the knees
         else:
             assert (sign * reach).max() > 0.3, direction
 
