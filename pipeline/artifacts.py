@@ -87,18 +87,16 @@ class Trace:
     def __post_init__(self) -> None:
         if not self.dt_s > 0:
             raise MocapError(f"trace: expected dt_s > 0, got {self.dt_s}")
-        rows = {name: np.asarray(value).shape[0] if np.asarray(value).ndim else -1 for name, value in self.series.items()}
+        series = {name: np.array(value) for name, value in self.series.items()}
+        rows = {name: array.shape[0] if array.ndim else -1 for name, array in series.items()}
         if len(set(rows.values())) > 1 or -1 in rows.values():
             raise MocapError(f"trace: expected every series to have the same number of rows, got {rows}")
         for name, labels in self.columns.items():
-            value = np.asarray(self.series.get(name))
-            if value.ndim != 2 or value.shape[1] != len(labels):
-                raise MocapError(f"trace: columns of {name!r}: expected a (T, {len(labels)}) series, got shape {value.shape}")
-        series = {}
-        for name, value in self.series.items():
-            array = np.array(value)
+            shape = series[name].shape if name in series else None
+            if shape is None or len(shape) != 2 or shape[1] != len(labels):
+                raise MocapError(f"trace: columns of {name!r}: expected a (T, {len(labels)}) series, got shape {shape}")
+        for array in series.values():
             array.setflags(write=False)
-            series[name] = array
         object.__setattr__(self, "series", MappingProxyType(series))
         object.__setattr__(self, "columns", MappingProxyType({k: tuple(v) for k, v in self.columns.items()}))
 

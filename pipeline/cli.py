@@ -24,6 +24,7 @@ from .errors import MocapError, UsageError
 _EPILOG = """\
 examples:
   mocap demo -o out/                          import, map, track, export on the built-in walk
+  mocap run takes/ -o out/ --preview          and render each clip: frames, contact sheet, GIF, plots in report.html
   mocap run takes/ -o out/ -j 4               every .bvh .fbx .glb .gltf under takes/, 4 worker processes
   mocap run a.fbx -o out/ --set stages.export.skeleton=source   the simulated motion on a.fbx's skeleton
   mocap run a.bvh -o out/ --set 'pipeline.stages=["import","map","export"]'   mapped, not simulated
@@ -87,7 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run the pipeline on files and folders",
                          description="Run the pipeline on files and folders (searched recursively for readable formats). "
-                                     "Writes OUT/<clip>/<clip>.<ext>, OUT/<clip>/report.json and OUT/summary.json.")
+                                     "Writes OUT/<clip>/<clip>.<ext>, OUT/<clip>/report.json and report.html, OUT/summary.json "
+                                     "and index.html.")
     run.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
     run.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
     run.add_argument("-j", "--jobs", type=int, default=0, metavar="N", help="worker processes (default 0: one per core)")

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .batch import summary_name
+from .batch import index_name, summary_name
 from .bundle import atomic_write_bytes
 from .report_html import index_page
 from .errors import UsageError
@@ -95,5 +95,5 @@ def merge_summaries(out: Path, shards: int) -> dict[str, Any]:
     merged["failures"] = [f for p in parts for f in p["failures"]]
     merged["results"] = sorted((r for p in parts for r in p["results"]), key=lambda r: r["clip"])
     atomic_write_bytes(out / "summary.json", json.dumps(merged, indent=2).encode("utf-8"), durable=False)
-    atomic_write_bytes(out / "index.html", index_page(merged).encode("utf-8"), durable=False)
+    atomic_write_bytes(out / index_name(None), index_page(merged).encode("utf-8"), durable=False)
     return merged

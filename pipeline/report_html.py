@@ -298,6 +298,16 @@ def clip_page(report: Mapping[str, Any], timeline: Mapping[str, Any] | None = No
     return _page(clip, subtitle, "".join(body))
 
 
+def _cell(value: Any, text: str | None = None, css: str = "num") -> str:
+    """A table cell sorted by ``value``, showing ``text`` (default: the value, or - for none)."""
+    key = "" if value is None else value
+    return f'<td class="{css}" data-sort="{_e(key)}">{text if text is not None else _e("-" if value is None else value)}</td>'
+
+
+def _cm(value: Any) -> str:
+    return _cell(None if value is None else round(value * 100.0, 2))
+
+
 def index_page(summary: Mapping[str, Any], title: str = "mocap batch") -> str:
     """index.html for a batch, from its summary.json values: failures first, sortable columns."""
     results = sorted(summary.get("results") or [], key=lambda r: (r.get("status") == "ok", str(r.get("clip"))))
@@ -311,17 +321,10 @@ def index_page(summary: Mapping[str, Any], title: str = "mocap batch") -> str:
         ok = r.get("status") == "ok"
         status = '<span class="badge ok">ok</span>' if ok else f'<span class="badge failed">failed</span> at {_e(r.get("stage"))}<div class="why">{_e(r.get("reason"))}</div>'
 
-        def cell(value: Any, text: str | None = None, css: str = "num") -> str:
-            key = "" if value is None else value
-            return f'<td class="{css}" data-sort="{_e(key)}">{text if text is not None else _e("-" if value is None else value)}</td>'
-
-        def cm(value: Any) -> str:
-            return cell(None if value is None else round(value * 100.0, 2))
-
-        rows.append("<tr>" + cell(0 if ok else 1, thumb, "") + cell(clip, f'<a href="{_e(clip)}/report.html">{_e(clip)}</a>', "")
-                    + cell(0 if ok else 1, status, "") + cell(m.get("fall") or "", _e(m.get("fall") or "-"), "") + cm(m.get("mpjpe_m")) + cm(m.get("mpjpe_upper_m"))
-                    + cell(m.get("foot_skate_cm_s")) + cell(m.get("realtime_factor")) + cell(m.get("frames")) + cell(m.get("warnings"))
-                    + cell(r.get("input"), f'<code title="{_e(r.get("input"))}">{_e(str(r.get("input")).replace(chr(92), "/").rsplit("/", 1)[-1])}</code>', "") + "</tr>")
+        rows.append("<tr>" + _cell(0 if ok else 1, thumb, "") + _cell(clip, f'<a href="{_e(clip)}/report.html">{_e(clip)}</a>', "")
+                    + _cell(0 if ok else 1, status, "") + _cell(m.get("fall") or "", _e(m.get("fall") or "-"), "") + _cm(m.get("mpjpe_m")) + _cm(m.get("mpjpe_upper_m"))
+                    + _cell(m.get("foot_skate_cm_s")) + _cell(m.get("realtime_factor")) + _cell(m.get("frames")) + _cell(m.get("warnings"))
+                    + _cell(r.get("input"), f'<code title="{_e(r.get("input"))}">{_e(str(r.get("input")).replace(chr(92), "/").rsplit("/", 1)[-1])}</code>', "") + "</tr>")
     header = "".join(f'<th class="{"num" if h in ("MPJPE (cm)", "upper (cm)", "skate (cm/s)", "real-time", "frames", "warnings") else ""}">{_e(h)}</th>' for h in head)
     subtitle = (f'{_e(summary.get("clips", len(results)))} clips: {_e(summary.get("succeeded", 0))} done, {_e(summary.get("failed", 0))} failed'
                 f' &nbsp; mocap {_e(summary.get("mocap_version", ""))}')

@@ -319,6 +319,7 @@ def _run_input_stages(
                             motion=_summary_from_meta(entry))
         available = {"source": _Lazy(_sub_key(clips.key, entry["name"]), loader=lambda i=index: clips.get().motions[i])}
         output_state: dict[str, Any] | None = None
+        timeline: bytes | None = None
         try:
             for stage in stages[1:]:
                 context = replace(base, clip=out_name, warn=result.warnings.append)
@@ -335,10 +336,13 @@ def _run_input_stages(
                 if current is not None:
                     result.outputs = current
                     output_state = json.loads((folder / "report.json").read_bytes())["output_state"]
+                    if _TIMELINE in current:
+                        timeline = (folder / _TIMELINE).read_bytes()
                 else:
                     written = _write_outputs(files.get(), folder)
                     result.outputs = sorted(written)
                     output_state = {"files_key": files.key, "files": written}
+                    timeline = files.get().files.get(_TIMELINE)
         except _Failure as failure:
             fail(result, failure.stage, failure.reason, failure.tb)
         except MocapError as exc:
@@ -346,25 +350,22 @@ def _run_input_stages(
         except OSError as exc:
             fail(result, "output", f"{out_root / out_name}: {exc.strerror or exc}")
         result.seconds = (time.perf_counter() - clip_started) + (shared_seconds if index == 0 else 0.0)
-        _write_report(out_root / out_name, result, output_state)
+        _write_report(out_root / out_name, result, output_state, timeline)
         results.append(result)
     return results
 
 
-def _write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None) -> None:
-    """report.json, and report.html beside it (with the preview's plots when it made them)."""
+def _write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None,
+                  timeline: bytes | None = None) -> None:
+    """report.json, and report.html beside it (with the plots of the preview's ``timeline`` when
+    it made one)."""
     data = result.to_json()
     if output_state is not None:
         data["output_state"] = output_state
-    timeline = None
-    if _TIMELINE in result.outputs:
-        try:
-            timeline = timeline_from_json((folder / _TIMELINE).read_bytes())
-        except OSError:
-            pass
     try:
         atomic_write_bytes(folder / "report.json", readable_json(data).encode("utf-8"), durable=False)
-        atomic_write_bytes(folder / "report.html", clip_page(data, timeline).encode("utf-8"), durable=False, skip_identical=True)
+        page = clip_page(data, timeline_from_json(timeline) if timeline else None)
+        atomic_write_bytes(folder / "report.html", page.encode("utf-8"), durable=False, skip_identical=True)
     except OSError:
         pass  # the summary still carries the result
 

@@ -21,9 +21,12 @@ from __future__ import annotations
 import functools
 import json
 import os
+import tempfile
 from concurrent.futures import Future, ThreadPoolExecutor
+from importlib import metadata
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -95,10 +98,15 @@ class PreviewConfig:
 
 @functools.lru_cache(maxsize=1)
 def _versions() -> str:
-    import mujoco
-    import OpenImageIO
+    """The renderer's and the image writer's versions (the cache key), from package metadata:
+    importing them for a cache hit would cost more than the hit."""
+    from mocap.stages.track import mujoco_version
 
-    return f"mujoco {mujoco.__version__}, OpenImageIO {OpenImageIO.VERSION_STRING}"
+    try:
+        oiio = metadata.version("OpenImageIO")
+    except metadata.PackageNotFoundError:
+        raise StageError("preview: OpenImageIO is not installed; pip install OpenImageIO") from None
+    return f"mujoco {mujoco_version()}, OpenImageIO {oiio}"
 
 
 def _evenly(count: int, total: int) -> list[int]:
@@ -145,7 +153,8 @@ class PreviewStage(Stage):
         rig = load_rig(config.rig)
         files: dict[str, bytes] = dict(inputs["files"].files) if "files" in inputs else {}
         picks = [rows[i] for i in _evenly(config.contact_sheet, len(rows))]
-        gif_rows = set(rows[:: max(1, -(-len(rows) // config.gif_max_frames))])
+        gif_stride = max(1, -(-len(rows) // config.gif_max_frames))  # rendered frames per GIF frame
+        gif_rows = set(rows[::gif_stride])
         # The thumbnail shows the moment that matters most: a second into the fall when there is one.
         focus = rows[len(rows) // 2]
         if levels is not None and levels.max() > 1:
@@ -155,17 +164,18 @@ class PreviewStage(Stage):
         gif_frames: dict[int, Future[Any]] = {}
         encoded: dict[str, Future[bytes]] = {}
         # Encoding runs beside the rendering (both release the GIL): one worker keeps the order simple.
-        with ThreadPoolExecutor(max_workers=1) as encoder, open_scene(
+        with tempfile.TemporaryDirectory(prefix="mocap-preview-") as tmp, ThreadPoolExecutor(max_workers=1) as encoder, open_scene(
                 rig, config.width, config.height, backend=backend, shadow_size=config.shadow_size, samples=config.samples) as scene:
+            scratch = Path(tmp)  # OpenImageIO writes each frame here before its bytes are read
             qpos = motion_qpos(scene.character, motion)
             ghost = motion_qpos(scene.character, reference) if reference is not None else None
             lookat, azimuth = camera_path(qpos, fps, camera, heading_from=ghost)  # the simulated hip: the camera stays with a fall
             for k, row in enumerate(rows):
                 pixels = scene.render(qpos[row], lookat[row], azimuth, camera, None if ghost is None else ghost[row])
                 level = None if levels is None else int(levels[k])
-                pixels = caption(pixels, f"{clip}   frame {row:04d}   {row / fps:6.2f} s", "", level)
+                pixels = caption(pixels, f"{clip}   frame {row:04d}   {row / fps:6.2f} s", level)
                 if config.frames:
-                    encoded[f"preview/{clip}.{row:04d}.{config.format}"] = encoder.submit(encode, pixels, config.format)
+                    encoded[f"preview/{clip}.{row:04d}.{config.format}"] = encoder.submit(encode, pixels, config.format, scratch=scratch)
                 if row in gif_rows:
                     gif_frames[row] = encoder.submit(gif_frame, pixels, config.gif_width)
                 if row in picks or row == focus:
@@ -177,8 +187,7 @@ class PreviewStage(Stage):
                               columns=config.contact_columns, tile_width=min(config.width, 320),
                               title=f"{clip}   {motion.num_frames} frames at {fps:.4g} fps   every {config.step}")
         files[f"{clip}_contact_sheet.png"] = encode(sheet, "png")
-        gif_step = max(1, -(-len(rows) // config.gif_max_frames)) * config.step
-        files[f"{clip}_preview.gif"] = gif(frames_for_gif, frame_ms=1000.0 * gif_step / fps)
+        files[f"{clip}_preview.gif"] = gif(frames_for_gif, frame_ms=1000.0 * gif_stride * config.step / fps)
         files[f"{clip}_thumbnail.jpg"] = encode(scaled(kept[focus], 240), "jpg", quality=85)
         series = timeline(motion, reference, trace, tracking)
         series["rendered_frames"] = rows

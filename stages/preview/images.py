@@ -7,8 +7,11 @@ encoded with Pillow: OpenImageIO reads GIF but its wheels cannot write one.
 
 from __future__ import annotations
 
+import contextlib
 import io
+import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -50,9 +53,9 @@ def _text(buf, x: int, y: int, text: str, size: int, colour: tuple[float, float,
         raise StageError(f"preview: OpenImageIO could not draw text ({oiio.geterror() or buf.geterror()})")
 
 
-def caption(pixels: np.ndarray, left: str, right: str, level: int | None) -> np.ndarray:
-    """``pixels`` with a darkened band at the top: ``left`` (clip name, frame, time) in white,
-    ``right`` (or, given a ``level``, the tracking level in its colour) at the right."""
+def caption(pixels: np.ndarray, text: str, level: int | None) -> np.ndarray:
+    """``pixels`` with a darkened band at the top: ``text`` (clip name, frame, time) in white at
+    the left and, given a ``level``, the tracking level in its colour at the right."""
     height, width = pixels.shape[:2]
     size = max(10, height // 22)
     band = min(height, int(size * 1.6))
@@ -60,10 +63,10 @@ def caption(pixels: np.ndarray, left: str, right: str, level: int | None) -> np.
     strip = (out[:band].astype(np.uint16) * 2 // 5).astype(np.uint8)
     buf = _buffer(strip)  # the text is drawn on the band alone: a fraction of the frame to copy
     baseline = int(size * 1.15)
-    _text(buf, size // 2, baseline, left, size, (1.0, 1.0, 1.0))
-    label, colour = (_LEVEL_NAMES.get(level, f"L{level}"), LEVEL_COLOURS.get(level, (1.0, 1.0, 1.0))) if level is not None else (right, (1.0, 1.0, 1.0))
-    if label:
-        _text(buf, width - int(size * 0.55 * len(label)) - size // 2, baseline, label, size, colour)
+    _text(buf, size // 2, baseline, text, size, (1.0, 1.0, 1.0))
+    if level is not None:
+        label = _LEVEL_NAMES.get(level, f"L{level}")
+        _text(buf, width - int(size * 0.55 * len(label)) - size // 2, baseline, label, size, LEVEL_COLOURS.get(level, (1.0, 1.0, 1.0)))
     out[:band] = _pixels(buf)
     return out
 
@@ -73,8 +76,9 @@ def _srgb_to_linear(pixels: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-def encode(pixels: np.ndarray, fmt: str, *, quality: int = 90) -> bytes:
-    """The file bytes of one frame as ``fmt`` (png, jpg or exr)."""
+def encode(pixels: np.ndarray, fmt: str, *, quality: int = 90, scratch: Path | None = None) -> bytes:
+    """The file bytes of one frame as ``fmt`` (png, jpg or exr). OpenImageIO writes to a file:
+    it goes in ``scratch`` (a folder the caller keeps for a whole sequence) or a folder of its own."""
     if fmt not in FORMATS:
         raise StageError(f"preview: invalid image format {fmt!r}. Valid formats: {list(FORMATS)}")
     oiio = _oiio()
@@ -92,12 +96,25 @@ def encode(pixels: np.ndarray, fmt: str, *, quality: int = 90) -> bytes:
         else:
             spec.attribute("png:compressionLevel", 3)
         data = np.ascontiguousarray(pixels)
-    with tempfile.TemporaryDirectory(prefix="mocap-preview-") as tmp:
-        path = str(Path(tmp) / f"frame.{fmt}")
+    with _scratch_file(fmt, scratch) as path:
         out = oiio.ImageOutput.create(path)
         if out is None or not out.open(path, spec) or not out.write_image(data) or not out.close():
             raise StageError(f"preview: OpenImageIO could not write a {fmt} frame ({oiio.geterror()})")
         return Path(path).read_bytes()
+
+
+@contextlib.contextmanager
+def _scratch_file(fmt: str, scratch: Path | None) -> Iterator[str]:
+    if scratch is None:
+        with tempfile.TemporaryDirectory(prefix="mocap-preview-") as tmp:
+            yield str(Path(tmp) / f"frame.{fmt}")
+        return
+    fd, path = tempfile.mkstemp(suffix=f".{fmt}", dir=scratch)
+    os.close(fd)
+    try:
+        yield path
+    finally:
+        os.unlink(path)
 
 
 def contact_sheet(frames: list[np.ndarray], labels: list[str], *, columns: int, tile_width: int, title: str) -> np.ndarray:

@@ -94,15 +94,13 @@ def _context(backend: str, width: int, height: int) -> object:
 
 def motion_qpos(character: object, motion: Motion) -> np.ndarray:
     """``(F, nq)`` states of ``character`` that put it in ``motion``'s pose at each frame."""
-    from mocap.stages.track.body import TO_MUJOCO, TO_MUJOCO_QUAT
-    from mocap.stages.track.reference import joint_angles
+    from mocap.stages.track.reference import frame_targets
 
-    inverse = rot.conjugate(TO_MUJOCO_QUAT)
-    local = rot.multiply(rot.multiply(TO_MUJOCO_QUAT, motion.local_rotations_quat_wxyz), inverse)
+    angles, root_pos, root_quat = frame_targets(motion, character)
     qpos = np.zeros((motion.num_frames, character.model.nq))
-    qpos[:, :3] = motion.root_translation_m @ TO_MUJOCO.T
-    qpos[:, 3:7] = local[:, 0]
-    qpos[:, character.qpos_adr] = np.clip(joint_angles(character, local), character.lower, character.upper)
+    qpos[:, :3] = root_pos
+    qpos[:, 3:7] = root_quat
+    qpos[:, character.qpos_adr] = np.clip(angles, character.lower, character.upper)
     return qpos
 
 

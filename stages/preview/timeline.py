@@ -37,12 +37,15 @@ def _sample(values: np.ndarray, rows: np.ndarray) -> list[float]:
     return [round(float(v), 4) for v in values[rows]]
 
 
+def _trace_rows(trace: Trace, times: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(times / trace.dt_s).astype(int), 0, trace.rows - 1)
+
+
 def level_at(trace: Trace | None, times: np.ndarray) -> np.ndarray | None:
     """The tracking level ``(N,)`` at each of ``times`` (seconds), or ``None`` without a trace."""
     if trace is None or "level" not in trace.series:
         return None
-    rows = np.clip(np.round(times / trace.dt_s).astype(int), 0, trace.rows - 1)
-    return np.asarray(trace.series["level"])[rows].astype(int)
+    return np.asarray(trace.series["level"])[_trace_rows(trace, times)].astype(int)
 
 
 def _intervals(flags: np.ndarray, dt: float) -> list[tuple[float, float]]:
@@ -77,11 +80,11 @@ def timeline(simulated: Motion, reference: Motion | None, trace: Trace | None, t
     out["contacts"] = []
     out["foot_contacts"] = []
     if trace is not None:
-        trace_rows = np.clip(np.round(times / trace.dt_s).astype(int), 0, trace.rows - 1)
+        trace_rows = _trace_rows(trace, times)
         if "assist_force_n" in trace.series:
             out["root_assist_n"] = [round(float(v), 2) for v in np.asarray(trace.series["assist_force_n"])[trace_rows]]
-        levels = level_at(trace, times)
-        out["level"] = None if levels is None else levels.tolist()
+        if "level" in trace.series:
+            out["level"] = np.asarray(trace.series["level"])[trace_rows].astype(int).tolist()
         if "ground_contact" in trace.series:
             contact = np.asarray(trace.series["ground_contact"])
             for k, bone in enumerate(trace.columns.get("ground_contact", ())):

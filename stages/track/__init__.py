@@ -180,7 +180,7 @@ def _fall_motion(direction: str) -> Motion:
 
 
 @functools.cache
-def _mujoco_version() -> str:
+def mujoco_version() -> str:
     """The installed MuJoCo's version (part of the cache key; reading package metadata takes 10 ms)."""
     return metadata.version("mujoco")
 
@@ -202,7 +202,7 @@ class TrackStage(Stage):
         return ("rig",) if "rig" in available else ("source",)
 
     def fingerprint(self, config: TrackConfig, context: StageContext) -> Mapping[str, str]:
-        return {"mujoco": _mujoco_version()}
+        return {"mujoco": mujoco_version()}
 
     def run(self, inputs: Mapping[str, Any], config: TrackConfig, context: StageContext) -> Mapping[str, Any]:
         from .balance import BalanceMonitor
@@ -281,17 +281,18 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
         return round(float(values.mean()), 6) if values.size else None
 
     skate = []
-    for side, bone in enumerate(("left_foot", "right_foot")):
+    for bone in ("left_foot", "right_foot"):
         j = character.bones.index(bone)
         speed = np.linalg.norm(np.diff(sim[:, j, :2], axis=0), axis=1) / reference.dt
         planted_ref = np.linalg.norm(np.diff(ref[:, j], axis=0), axis=1) / reference.dt < 0.02
-        contact = result.foot_contact[1:, side] & result.foot_contact[:-1, side]
+        on_ground = result.ground_contact[:, j]
+        contact = on_ground[1:] & on_ground[:-1]
         skate.extend(speed[planted_ref & contact].tolist())
     weight = character.total_mass_kg * 9.81
     duration = reference.ticks * reference.dt
     return {
         "engine": "mujoco",
-        "mujoco_version": _mujoco_version(),
+        "mujoco_version": mujoco_version(),
         "rig": config.rig,
         "timestep": timestep,
         "control_rate": config.control_rate,

@@ -20,7 +20,7 @@ from mocap.pipeline.motion import Motion
 
 from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
 
-__all__ = ["Reference", "build_reference", "joint_angles"]
+__all__ = ["Reference", "build_reference", "frame_targets", "joint_angles"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,14 @@ def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:
     return split_angles(local_quat_mj, character.dof_bone, character.dof_axes)
 
 
+def frame_targets(motion: Motion, character: Character) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``motion``'s frames in the model's terms, not resampled nor clamped: hinge angles
+    ``(F, D)``, root positions ``(F, 3)`` and root orientations ``(F, 4)`` (MuJoCo frame)."""
+    inverse = rot.conjugate(TO_MUJOCO_QUAT)
+    local = rot.multiply(rot.multiply(TO_MUJOCO_QUAT, motion.local_rotations_quat_wxyz), inverse)
+    return joint_angles(character, local), motion.root_translation_m @ TO_MUJOCO.T, local[:, 0]
+
+
 def build_reference(motion: Motion, character: Character, control_rate_hz: float) -> Reference:
     """Targets for ``motion`` (on the rig skeleton) at ``control_rate_hz``."""
     if tuple(motion.skeleton.names) != character.bones:
@@ -64,11 +72,7 @@ def build_reference(motion: Motion, character: Character, control_rate_hz: float
             f"track: expected a motion on the 18-bone rig (bones {list(character.bones)[:3]}...), got joints "
             f"{list(motion.skeleton.names)[:3]}...; put a map stage before track"
         )
-    inverse = rot.conjugate(TO_MUJOCO_QUAT)
-    local = rot.multiply(rot.multiply(TO_MUJOCO_QUAT, motion.local_rotations_quat_wxyz), inverse)
-    angles = joint_angles(character, local)
-    root_pos = motion.root_translation_m @ TO_MUJOCO.T
-    root_quat = local[:, 0]
+    angles, root_pos, root_quat = frame_targets(motion, character)
     # Resample to the control rate: linear in angles and position, normalised lerp in orientation.
     frame_dt = float(motion.frame_time_s)
     times = np.arange(motion.num_frames) * frame_dt

@@ -99,7 +99,6 @@ class Result:
     max_penetration_m: float = 0.0
     level_per_tick: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     peak_deviation: dict[str, float] = field(default_factory=dict)  # segment -> largest v_d (rad/s)
-    foot_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=bool))
     ground_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))  # (T, B) bone on the ground
     assist_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the root assist's force
 
@@ -177,7 +176,6 @@ def simulate(
 
     result = Result(qpos=np.zeros((ticks, model.nq)))
     result.level_per_tick = np.ones(ticks, dtype=int)
-    result.foot_contact = np.zeros((ticks, 2), dtype=bool)
     result.ground_contact = np.zeros((ticks, model.nbody - 1), dtype=bool)
     result.assist_force_n = np.zeros(ticks)
     active: dict[str, float] = {}  # segment -> time its deviation settled (-1 while unsettled)
@@ -313,8 +311,6 @@ def simulate(
                 result.max_penetration_m = max(result.max_penetration_m, float(-data.contact.dist[on_ground].min()))
                 touching = set(model.geom_bodyid[np.where(g1 == ground, g2, g1)[on_ground]].tolist())
                 result.ground_contact[tick, [b - 1 for b in touching]] = True
-                result.foot_contact[tick, 0] = feet[0] in touching
-                result.foot_contact[tick, 1] = feet[1] in touching
                 for body in touching.difference(feet):
                     name = body_names[body - 1]
                     if name not in result.first_contact:
