@@ -17,13 +17,13 @@ How
     files: centimetres declared, CMU units x 100 stored) is replaced by a detected one, with a
     warning; ``stages.import.units`` overrides.
 
-ufbx's Python objects must not outlive their scene: everything is copied into numpy arrays in
-:func:`_extract`, whose objects are gone before the scene is dropped.
+Every ufbx element is reached through :class:`~.fbx_scene.FbxScene`, which keeps the bindings'
+reference counts straight (they crash the interpreter otherwise); everything is copied into numpy
+arrays before the scene is freed.
 """
 
 from __future__ import annotations
 
-import gc
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,7 @@ from mocap.pipeline.motion import Motion
 from .fbx_mesh import read_skinned_mesh
 from .fbx_mesh import ufbx_matrix as _matrix
 from .fbx_sample import baked_world
+from .fbx_scene import FbxScene
 from .fbx_write import write_fbx
 from .world_pose import SampledScene, motions_from_world
 
@@ -52,23 +53,17 @@ def _ufbx() -> Any:
     return ufbx
 
 
-def _tree(ufbx: Any, scene: Any) -> tuple[dict[int, Any], dict[int, int], list[int]]:
-    """Nodes by element id, each node's parent id, and the ids in depth-first order (parents first).
-
-    Built by walking ``children`` down from the scene root: ``Node.parent`` of the ufbx bindings
-    can answer a sibling after the tree has been walked (seen with ufbx 0.0.5), so it is not used.
-    """
+def _tree(fbx: FbxScene) -> tuple[dict[int, Any], dict[int, int], list[int]]:
+    """Nodes by element id, each node's parent id, and the ids in depth-first order (parents first),
+    walked down from the scene root."""
     nodes: dict[int, Any] = {}
     parent: dict[int, int] = {}
     order: list[int] = []
-    stack = [(scene.root_node, -1)]
-    while stack:
-        node, up = stack.pop()
+    for node, up in fbx.walk():
         key = int(node.element_id)
         nodes[key] = node
-        parent[key] = up
+        parent[key] = -1 if up is None else int(up.element_id)
         order.append(key)
-        stack.extend((child, key) for child in reversed(list(node.children)))
     return nodes, parent, order
 
 
@@ -76,9 +71,8 @@ def _pick_skeleton(bone: dict[int, bool], parent: dict[int, int], order: list[in
     """The id of the root of the largest bone tree (the deforming skeleton; IK helpers and controls
     form smaller trees of their own), or ``None`` when the file has no bones.
 
-    (The skin's clusters would name the deforming bones directly, but reading ``bone_node`` from
-    the ufbx 0.0.5 bindings corrupts the node objects; the largest tree is the same skeleton in
-    every file seen, with a control bone above the hips kept as the root when there is one.)"""
+    (The largest tree is the skeleton the skin's clusters name in every file seen, with a control
+    bone above the hips kept as the root when there is one.)"""
     if not any(bone.values()):
         return None
 
@@ -95,9 +89,10 @@ def _pick_skeleton(bone: dict[int, bool], parent: dict[int, int], order: list[in
     return max(counts, key=lambda k: counts[k])
 
 
-def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
+def _extract(fbx: FbxScene, path: Path) -> dict[str, Any]:
     """Everything the Motion needs, as plain Python and numpy values."""
-    nodes, parent_of, order = _tree(ufbx, scene)
+    ufbx, scene = fbx.ufbx, fbx.scene
+    nodes, parent_of, order = _tree(fbx)
     is_bone = {k: bool(nodes[k].attrib_type == ufbx.ElementType.BONE) for k in order}
     root = _pick_skeleton(is_bone, parent_of, order)
     if root is None:
@@ -138,24 +133,24 @@ def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
     base = _matrix(nodes[top].node_to_world) if top >= 0 else np.eye(4)
     fps = float(scene.settings.frames_per_second) or 30.0
     takes = []
-    for stack in scene.anim_stacks:
+    for stack in fbx.items(scene.anim_stacks):
         begin, end = float(stack.time_begin), float(stack.time_end)
         frames = max(1, int(round((end - begin) * fps)) + 1)
         anim = stack.anim
         joint_slice = slice(len(ancestors), len(ancestors) + len(joints))
-        world = baked_world(ufbx, scene, anim, [nodes[k] for k in evaluated], up, base, begin + np.arange(frames) / fps, fps, joint_slice)
+        world = baked_world(fbx, anim, [nodes[k] for k in evaluated], up, base, begin + np.arange(frames) / fps, fps, joint_slice)
         if world is not None:
             takes.append((str(stack.name), world))
             continue
         world = np.empty((frames, len(evaluated), 4, 4))
         for f in range(frames):
             # ufbx evaluates the whole transform stack (inherit modes such as Maya's segment scale
-            # compensation included); the evaluated scene is dropped before the next frame.
-            state = ufbx.evaluate_scene(scene, anim, begin + f / fps)
-            evaluated_nodes = state.nodes
-            for i, t in enumerate(typed):
-                world[f, i] = _matrix(evaluated_nodes[t].node_to_world)
-            del evaluated_nodes, state
+            # compensation included); the evaluated scene is freed before the next frame.
+            with fbx.evaluate(anim, begin + f / fps) as state:
+                evaluated_nodes = state.items(state.scene.nodes)
+                for i, t in enumerate(typed):
+                    world[f, i] = _matrix(evaluated_nodes[t].node_to_world)
+                del evaluated_nodes
         takes.append((str(stack.name), world))
     first = len(ancestors)
     return {
@@ -168,7 +163,6 @@ def _extract(ufbx: Any, scene: Any, path: Path) -> dict[str, Any]:
         "takes": takes,
         "fps": fps,
         "declared_unit_m": float(scene.settings.original_unit_meters),
-        "has_skin": len(scene.skin_deformers) > 0,
         "up": str(scene.settings.original_axis_up.name).lower(),
     }
 
@@ -178,8 +172,9 @@ def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
     path = Path(path)
     ufbx = _ufbx()
     try:
-        scene = ufbx.load_file(
-            str(path),
+        fbx = FbxScene.load(
+            ufbx,
+            path,
             target_axes=ufbx.axes_right_handed_y_up,
             target_unit_meters=1.0,
             load_external_files=False,
@@ -187,19 +182,14 @@ def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
         )
     except ufbx.UfbxError as exc:
         raise InputError(path, f"not a readable FBX file ({type(exc).__name__.removesuffix('Error')}: {exc})") from None
-    try:
-        data = _extract(ufbx, scene, path)
-    finally:
-        gc.collect()  # every ufbx object (some sit in reference cycles) goes before its scene
-        del scene
-    has_skin = data.pop("has_skin")
-    motions = motions_from_world(path, SampledScene(**data), "fbx", options, warn)
-    if has_skin and options.mesh:
-        mesh = read_skinned_mesh(path, motions[0].skeleton.names, warn)
-        if mesh is not None:
-            factor = motions[0].source.meters_per_unit / data["declared_unit_m"]
-            mesh = mesh if factor == 1.0 else mesh.scaled(factor)
-            motions = [m.replace(mesh=mesh) for m in motions]
+    with fbx:
+        data = _extract(fbx, path)
+        motions = motions_from_world(path, SampledScene(**data), "fbx", options, warn)
+        mesh = read_skinned_mesh(fbx, path, motions[0].skeleton.names, warn) if options.mesh else None
+    if mesh is not None:
+        factor = motions[0].source.meters_per_unit / data["declared_unit_m"]
+        mesh = mesh if factor == 1.0 else mesh.scaled(factor)
+        motions = [m.replace(mesh=mesh) for m in motions]
     return motions
 
 

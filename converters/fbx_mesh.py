@@ -1,27 +1,16 @@
-"""The skinned mesh of an FBX file, read with ufbx in a child process.
-
-Why a child process
-    The skin's clusters name their bones only through objects of the ufbx 0.0.5 Python bindings
-    (``Cluster.bone_node``, ``Element.connections_dst``) whose wrappers crash the interpreter when
-    the garbage collector frees them (about one run in three on the Kenney file; the C library
-    itself is fine). So the mesh is read by ``python -m mocap.converters.fbx_mesh FILE OUT`` which
-    writes plain arrays to ``OUT`` (``.npz``, no pickle) and leaves with ``os._exit`` before any
-    wrapper is freed. If the child fails anyway, the parent reads the file without its mesh and
-    says so: the skeleton and the motion do not depend on it.
+"""The skinned mesh of an FBX file, from its ufbx scene.
 
 What is read
     The first mesh (of ``scene.meshes``) with a skin and an instance: its vertices in world space at bind time (meters, +Y up, as ufbx
     converts the scene), polygons as they are, per-corner normals and UVs, material names per
     polygon, and per cluster its bone's name, vertex indices, weights and the bone's world matrix
     at bind time (the mesh's geometry-to-world times the inverse of the cluster's geometry-to-bone).
+    Every element (mesh, instance, material, cluster, bone) is reached through
+    :class:`~.fbx_scene.FbxScene`, which keeps the ufbx bindings' reference counts straight.
 """
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import tempfile
 from itertools import chain
 from pathlib import Path
 from typing import Any
@@ -31,33 +20,15 @@ import numpy as np
 from mocap.pipeline.formats import Warn
 from mocap.pipeline.mesh import SkinnedMesh
 
-__all__ = ["read_skinned_mesh"]
+from .fbx_scene import FbxScene
 
-_TIMEOUT_S = 300
-_KEEP: list[Any] = []  # (in the child) ufbx wrappers, never freed
+__all__ = ["read_skinned_mesh", "ufbx_matrix"]
 
 
-def read_skinned_mesh(path: Path, joint_names: tuple[str, ...], warn: Warn) -> SkinnedMesh | None:
-    """The first skinned mesh of ``path`` bound to ``joint_names``, or ``None`` when there is none."""
-    with tempfile.TemporaryDirectory(prefix="mocap-fbx-mesh-") as folder:
-        out = Path(folder) / "mesh.npz"
-        try:
-            done = subprocess.run(
-                [sys.executable, "-m", "mocap.converters.fbx_mesh", str(path), str(out)],
-                capture_output=True,
-                text=True,
-                timeout=_TIMEOUT_S,
-            )
-        except subprocess.TimeoutExpired:
-            warn(f"{path.name}: reading its mesh took over {_TIMEOUT_S} s; read without the mesh")
-            return None
-        if done.returncode != 0 or not out.exists():
-            reason = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
-            warn(f"{path.name}: its skinned mesh could not be read ({reason}); read without the mesh")
-            return None
-        with np.load(out, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    if not arrays.get("found", np.zeros(1))[0]:
+def read_skinned_mesh(fbx: FbxScene, path: Path, joint_names: tuple[str, ...], warn: Warn) -> SkinnedMesh | None:
+    """The first skinned mesh of the scene bound to ``joint_names``, or ``None`` when there is none."""
+    arrays = _extract(fbx, warn)
+    if arrays is None:
         return None
     return _mesh(path, arrays, joint_names, warn)
 
@@ -127,23 +98,16 @@ def ufbx_matrix(m: Any) -> np.ndarray:
     return out
 
 
-def _extract(path: str) -> dict[str, np.ndarray]:
-    import ufbx
-
-    scene = ufbx.load_file(path, target_axes=ufbx.axes_right_handed_y_up, target_unit_meters=1.0, load_external_files=False, ignore_embedded=True)
-    keep = _KEEP  # every wrapper stays referenced until os._exit: freeing one can crash
-    keep.append(scene)
-    meshes = [m for m in scene.meshes if len(m.skin_deformers) and len(m.instances)]
-    keep.append(meshes)
+def _extract(fbx: FbxScene, warn: Warn) -> dict[str, np.ndarray] | None:
+    scene = fbx.scene
+    meshes = [m for m in fbx.items(scene.meshes) if len(m.skin_deformers) and len(m.instances)]
     if not meshes:
-        return {"found": np.zeros(1)}
+        return None
     mesh = meshes[0]
-    node = mesh.instances[0]
-    keep.append(node)
+    node = fbx.items(mesh.instances)[0]
     faces = list(mesh.faces)
-    keep.append(faces)
+    materials = fbx.items(mesh.materials)
     out = {
-        "found": np.ones(1),
         "name": np.array([str(node.name)]),
         "geometry_to_world": ufbx_matrix(node.geometry_to_world),
         "vertices": _flat(mesh.vertices, 3),
@@ -153,21 +117,18 @@ def _extract(path: str) -> dict[str, np.ndarray]:
         "normal_index": _ints(mesh.vertex_normal.indices) if mesh.vertex_normal.exists else np.zeros(0, dtype=np.int64),
         "uvs": _flat(mesh.vertex_uv.values, 2) if mesh.vertex_uv.exists else np.zeros((0, 2)),
         "uv_index": _ints(mesh.vertex_uv.indices) if mesh.vertex_uv.exists else np.zeros(0, dtype=np.int64),
-        "materials": np.array([str(m.name) for m in mesh.materials] or [""])[: len(mesh.materials)],
-        "face_materials": _ints(mesh.face_material) if len(mesh.materials) else np.zeros(0, dtype=np.int64),
+        "materials": np.array([str(m.name) for m in materials] or [""])[: len(materials)],
+        "face_materials": _ints(mesh.face_material) if materials else np.zeros(0, dtype=np.int64),
     }
     starts = [f.index_begin for f in faces]
     if starts != list(np.concatenate(([0], np.cumsum(out["face_sizes"])[:-1]))):
-        raise SystemExit("the mesh's polygons do not follow one another in its index list")
+        warn(f"mesh {str(node.name)!r}: its polygons do not follow one another in its index list; read without the mesh")
+        return None
     bones, counts, vertices, weights, to_bone = [], [], [], [], []
-    clusters = list(mesh.skin_deformers[0].clusters)
-    keep.append(clusters)
-    for cluster in clusters:
-        connections = list(cluster.connections_dst)
-        links = [c.src for c in connections]
-        keep.append((cluster, connections, links))
-        bone = next((str(e.name) for e in links if e.type == ufbx.ElementType.NODE), "")
-        bones.append(bone)
+    skin = fbx.items(mesh.skin_deformers)[0]
+    for cluster in fbx.items(skin.clusters):
+        bone = fbx.get(cluster, "bone_node")
+        bones.append("" if bone is None else str(bone.name))
         v = _ints(cluster.vertices)
         counts.append(len(v))
         vertices.append(v)
@@ -181,17 +142,3 @@ def _extract(path: str) -> dict[str, np.ndarray]:
         cluster_geometry_to_bone=np.array(to_bone).reshape(-1, 4, 4),
     )
     return out
-
-
-def main(argv: list[str]) -> None:
-    source, target = argv
-    arrays = _extract(source)
-    with open(target, "wb") as handle:
-        np.savez(handle, **arrays)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)  # before any ufbx wrapper is freed (see the module docstring)
-
-
-if __name__ == "__main__":
-    main(sys.argv[1:])

@@ -21,6 +21,7 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 
+from .fbx_scene import FbxScene
 from .world_pose import JointLocals
 
 __all__ = ["baked_world"]
@@ -89,7 +90,7 @@ def _trs(translation: np.ndarray, rotation: np.ndarray, scale: np.ndarray) -> np
 
 
 def baked_world(
-    ufbx: Any, scene: Any, anim: Any, nodes: list[Any], parents: list[int], base: np.ndarray, times: np.ndarray, fps: float, joints: slice
+    fbx: FbxScene, anim: Any, nodes: list[Any], parents: list[int], base: np.ndarray, times: np.ndarray, fps: float, joints: slice
 ) -> JointLocals | np.ndarray | None:
     """The poses of ``nodes`` at ``times`` (seconds), or ``None``.
 
@@ -99,10 +100,10 @@ def baked_world(
     is uniform the answer is the joints' local poses (:class:`JointLocals`: only the root is
     composed into the world, no matrix is split again); else world matrices ``(F, N, 4, 4)``.
     """
-    normal = ufbx.InheritMode.NORMAL
+    normal = fbx.ufbx.InheritMode.NORMAL
     if any(node.inherit_mode != normal for node in nodes):
         return None
-    baked = ufbx.bake_anim(scene, anim, resample_rate=fps, key_reduction_enabled=False)
+    baked = fbx.ufbx.bake_anim(fbx.scene, anim, resample_rate=fps, key_reduction_enabled=False)
     try:
         by_id = {int(b.typed_id): b for b in baked.nodes}
         local = []

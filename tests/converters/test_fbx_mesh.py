@@ -1,4 +1,4 @@
-"""Skinned meshes: read from FBX (ufbx, in a child process), carried through the pipeline and the
+"""Skinned meshes: read from FBX (ufbx), carried through the pipeline and the
 cache, written back into FBX, and skinned by Blender (``bpy``) exactly as mocap skins them."""
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from mocap.converters.fbx import read_fbx, write_fbx
-from mocap.converters.fbx_mesh import read_skinned_mesh
 from mocap.pipeline import MotionError, ReadOptions, WriteOptions
 from mocap.pipeline.artifacts import Clips, decode_artifacts, encode_artifacts
 from mocap.pipeline.kinematics import skinned_vertices
@@ -81,12 +80,12 @@ def test_a_mesh_bound_to_a_missing_joint_is_refused(kenney) -> None:  # type: ig
         other.replace(mesh=kenney.mesh)
 
 
-def test_a_mesh_that_cannot_be_read_leaves_the_motion_and_says_so(tmp_path: Path) -> None:
+def test_a_truncated_skinned_file_is_refused_in_one_line(tmp_path: Path) -> None:
     broken = tmp_path / "broken.fbx"
     broken.write_bytes(KENNEY.read_bytes()[:5000])
-    warnings: list[str] = []
-    assert read_skinned_mesh(broken, ("Hips",), warnings.append) is None
-    assert len(warnings) == 1 and warnings[0].startswith("broken.fbx: its skinned mesh could not be read")
+    result = run_cli("inspect", broken)
+    assert result.returncode == 1 and result.stderr.count("\n") == 1, result.stderr
+    assert result.stderr.startswith(f"mocap: error: {broken}: not a readable FBX file")
 
 
 @pytest.mark.bpy

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -115,3 +118,46 @@ def test_fbx_runs_through_the_pipeline_and_maps(tmp_path: Path) -> None:
     assert "not a humanoid skeleton" in summary["failures"][0]["reason"]
     presets = {c: json.loads((tmp_path / "out" / c / "report.json").read_text())["mapping"]["preset"] for c, s in status.items() if s == "ok"}
     assert presets == {"07_01_cmu": "cmu_cgspeed", "09_11_cmu": "cmu_cgspeed", "maya_kenney_character_7700_binary": "unity_humanoid", "maya_human_ik_6100_ascii": "humanik"}
+
+
+SKINNED = sorted((DATA / "fbx_skinned").glob("*.fbx"))
+# From SOURCES.md: the sausages' bone chains (the Blender file's "Top_end" is an end site).
+SKINNED_JOINTS = {
+    "blender_279_sausage_7400_binary.fbx": ["Bottom", "Middle", "Top"],
+    "maya_game_sausage_7500_binary_combined.fbx": ["joint1", "joint2", "joint3", "joint4"],
+}
+
+
+@pytest.mark.parametrize("path", SKINNED, ids=lambda p: p.name)
+def test_skinned_files_that_once_crashed_the_reader_inspect_and_are_refused_at_map(path: Path, tmp_path: Path) -> None:
+    shown = run_cli("inspect", path, "--json")
+    assert shown.returncode == 0, shown.stderr
+    info = json.loads(shown.stdout)
+    assert info["joints"] == SKINNED_JOINTS[path.name] and info["mesh"] is not None
+    assert info["mapping"]["refused"].startswith("map: not a humanoid skeleton")
+    ran = run_cli("run", path, "-o", tmp_path / "out", "--no-cache")
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert ran.returncode == 1 and summary["failed"] == summary["clips"] >= 1
+    assert {f["stage"] for f in summary["failures"]} == {"map"}
+    assert all("not a humanoid skeleton" in f["reason"] for f in summary["failures"])
+
+
+def test_every_fbx_reads_again_and_again_under_a_collector_that_runs_at_every_allocation() -> None:
+    # The ufbx bindings miscount their references; converters/fbx_scene.py makes up for it. With the
+    # debug allocator (freed memory poisoned) and a collection at every allocation, a miscount shows
+    # as a crash of this child process, not of the test run.
+    script = (
+        "import gc, sys\n"
+        "from mocap.converters.fbx import read_fbx\n"
+        "gc.set_threshold(1, 1, 1)\n"
+        "for _ in range(2):\n"
+        "    for path in sys.argv[1:]:\n"
+        "        clips = read_fbx(path)\n"
+        "        del clips\n"
+        "        gc.collect()\n"
+        "print('read', len(sys.argv) - 1)\n"
+    )
+    files = [*FBX_FILES, *SKINNED]
+    env = {**os.environ, "PYTHONMALLOC": "debug"}
+    done = subprocess.run([sys.executable, "-X", "dev", "-c", script, *map(str, files)], capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0 and done.stdout.strip() == f"read {len(files)}", (done.returncode, done.stderr[-2000:])
