@@ -19,10 +19,12 @@ from typing import Any
 from .bundle import atomic_write_bytes
 from .cache import Cache
 from .config import Settings, load_settings
-from .errors import UsageError
-from .registry import readable_extensions
+from .errors import MocapError, UsageError
+from .isolation import Child, ChildPool, Death, run_child
+from .registry import format_for_path, readable_extensions
 from .report_html import clip_metrics, index_page
-from .runner import ClipResult, readable_json, results_from_json, run_input, run_input_if_cached
+from .names import safe_component
+from .runner import ClipResult, readable_json, results_from_json, run_input, run_input_if_cached, write_report
 
 __all__ = ["collect_inputs", "assign_labels", "shard_of", "shard_inputs", "summary_name", "index_name", "BatchResult", "run_batch"]
 
@@ -54,12 +56,12 @@ def collect_inputs(items: Sequence[str | Path]) -> list[Path]:
 def assign_labels(paths: Sequence[Path]) -> list[str]:
     """A unique output folder name per input: its stem, with its parent folders' names in front
     when two inputs share a stem (``walks/a.bvh`` and ``runs/a.bvh`` -> ``walks_a``, ``runs_a``)."""
-    labels = [p.stem for p in paths]
+    labels = [safe_component(p.stem) for p in paths]
     depth = 1
     while len(set(labels)) < len(labels) and depth < 8:
         counts = {label: labels.count(label) for label in labels}
         labels = [
-            "_".join([*p.resolve().parent.parts[-depth:], p.stem]) if counts[label] > 1 else label
+            safe_component("_".join([*p.resolve().parent.parts[-depth:], p.stem])) if counts[label] > 1 else label
             for p, label in zip(paths, labels)
         ]
         depth += 1
@@ -107,6 +109,15 @@ class BatchResult:
     def failed(self) -> list[ClipResult]:
         return [c for c in self.clips if c.status != "ok"]
 
+    @property
+    def exit_status(self) -> int:
+        """0 when every clip succeeded; 3 when one failed in a way worth a retry (infrastructure);
+        else 4 when one failed on a bug (internal error); else 1."""
+        kinds = {c.kind for c in self.failed}
+        if not kinds:
+            return 0
+        return 3 if "infrastructure" in kinds else 4 if "internal" in kinds else 1
+
     def summary(self) -> dict[str, Any]:
         from . import __version__
 
@@ -120,11 +131,13 @@ class BatchResult:
             "failed": len(self.failed),
             "seconds": round(self.seconds, 6),
             "stage_runs": {"cached": cached, "computed": computed},
-            "failures": [{"file": c.input, "clip": c.clip, "stage": c.stage, "reason": c.reason} for c in self.failed],
+            "failures": [{"file": c.input, "clip": c.clip, "take": c.take, "stage": c.stage, "reason": c.reason, "kind": c.kind}
+                         for c in self.failed],
             "results": [
                 {
                     "clip": c.clip,
                     "input": c.input,
+                    "take": c.take,
                     "status": c.status,
                     "stage": c.stage,
                     "reason": c.reason,
@@ -144,57 +157,147 @@ def _settings(config_files: tuple[str, ...], overrides: tuple[str, ...]) -> Sett
     return load_settings([Path(p) for p in config_files], list(overrides))
 
 
+#: The default of ``--clip-timeout``: generous, for the longest clips on a slow machine.
+DEFAULT_CLIP_TIMEOUT_S = 3600.0
+
+
+class _InputRun:
+    """One input run in a child process (:mod:`.isolation`): the results its messages bring, and
+    the failure of the clip it was on when it died."""
+
+    def __init__(self, path: Path, label: str, out_root: Path, on_result: Callable[[ClipResult], None]) -> None:
+        self.path, self.label, self.out_root, self.on_result = path, label, out_root, on_result
+        self.results: list[ClipResult] = []
+        self.clip = label
+        self.stage: str | None = None
+        self.error: dict[str, Any] | None = None
+
+    def message(self, child: Child, message: dict[str, Any]) -> None:
+        kind = message.get("kind")
+        if kind == "clip":
+            self.clip, self.stage = str(message["clip"]), None
+            child.restart_clock()
+        elif kind == "stage":
+            self.stage = str(message["stage"])
+        elif kind == "result":
+            (result,) = results_from_json([message["result"]])
+            self.results.append(result)
+            self.stage = None
+            self.on_result(result)
+        elif kind == "error":
+            self.error = message
+
+    def finish(self, child: Child, debug: bool) -> list[ClipResult]:
+        """Every result of the input: those it sent, and a failure for a death or an error."""
+        if child.death is None and self.error is None:
+            return self.results
+        stage = self.stage or "import"
+        if child.death is not None:
+            reason, kind = reader_crash_reason(self.path, stage, child.death), "crash"
+        else:
+            reason, kind = f"internal error: {self.error['error']}", "internal"  # type: ignore[index]
+        if self.results and self.results[-1].clip == self.clip:
+            self.results.pop()  # a result for the clip it died on is not final
+        failed = ClipResult(clip=self.clip, input=str(self.path), status="failed", stage=stage, reason=" ".join(reason.split()), kind=kind,
+                            traceback=self.error.get("traceback") if (self.error and debug) else None)
+        write_report(self.out_root / self.clip, failed)
+        self.results.append(failed)
+        self.on_result(failed)
+        return self.results
+
+
+def reader_crash_reason(path: Path, stage: str, death: Death) -> str:
+    """How a child died, said for the stage it was in: ``the FBX reader crashed (SIGSEGV)`` while
+    importing, else ``crashed (SIGSEGV)``, ``was killed (SIGKILL; out of memory?)``..."""
+    if stage != "import":
+        return death.describe()
+    try:
+        reader = f"the {format_for_path(path).name.upper()} reader"
+    except MocapError:
+        reader = "the reader"
+    return f"{reader} {death.describe()}"
+
+
+def _input_work(path: Path, label: str, settings: Settings, cache: Cache, out_root: Path, debug: bool) -> Callable[[Callable[[dict[str, Any]], None]], None]:
+    def work(send: Callable[[dict[str, Any]], None]) -> None:
+        run_input(path, settings, cache, out_root, label, debug=debug, events=send)
+
+    return work
+
+
 def _worker(
-    path: str, label: str, config_files: list[str], overrides: list[str], cache_root: str | None, out_root: str, debug: bool
+    path: str, label: str, config_files: list[str], overrides: list[str], cache_root: str | None, out_root: str, debug: bool,
+    timeout_s: float | None,
 ) -> str:
-    """Run one input in a worker process; results go back as JSON text (nothing is pickled back)."""
+    """One input as a Dask task: run in a child process of the worker (a native crash takes down
+    the child, not the worker); the results go back as JSON text (nothing is pickled back)."""
     settings = _settings(tuple(config_files), tuple(overrides))
     cache = Cache(Path(cache_root) if cache_root else None)
-    results = run_input(Path(path), settings, cache, Path(out_root), label, debug=debug)
-    return json.dumps([r.to_json() for r in results])
+    tracker = _InputRun(Path(path), label, Path(out_root), lambda result: None)
+    child = run_child(_input_work(Path(path), label, settings, cache, Path(out_root), debug), timeout_s=timeout_s, on_message=tracker.message)
+    return json.dumps([r.to_json() for r in tracker.finish(child, debug)])
 
 
-def _run_parallel(
-    arguments: list[tuple[Any, ...]],
-    labels: list[str],
-    inputs: Sequence[Path],
+def _run_local(
+    pending: Sequence[tuple[Path, str]],
+    settings: Settings,
+    cache: Cache,
+    out_root: Path,
     jobs: int,
-    executor: str,
+    debug: bool,
+    timeout_s: float | None,
+    on_result: Callable[[ClipResult], None],
+) -> dict[str, list[ClipResult]]:
+    """Each input in a child process of its own, up to ``jobs`` at once."""
+    gathered: dict[str, list[ClipResult]] = {}
+    pool = ChildPool(jobs)
+    queue = list(pending)
+    try:
+        while queue or pool.running:
+            while queue and not pool.full:
+                path, label = queue.pop(0)
+                tracker = _InputRun(path, label, out_root, on_result)
+                pool.start(_input_work(path, label, settings, cache, out_root, debug), timeout_s=timeout_s, tag=tracker)
+            for child, message in pool.events():
+                tracker = child.tag
+                if message is not None:
+                    tracker.message(child, message)
+                else:
+                    gathered[tracker.label] = tracker.finish(child, debug)
+    except BaseException:
+        pool.stop()
+        raise
+    return gathered
+
+
+def _run_dask(
+    arguments: list[tuple[Any, ...]],
+    pending: Sequence[tuple[Path, str]],
+    jobs: int,
     scheduler: str | None,
     on_result: Callable[[ClipResult], None],
 ) -> dict[str, list[ClipResult]]:
-    """One task per input on a process pool or a Dask cluster; each input's results by its label."""
+    """One task per input on a Dask cluster; each input's results by its label."""
+    from distributed import as_completed as dask_completed
+
+    from .dask_executor import dask_client
+
     gathered: dict[str, list[ClipResult]] = {}
-
-    def take(label: str, path: Path, outcome: Callable[[], str]) -> None:
-        try:
-            results = results_from_json(json.loads(outcome()))
-        except Exception as exc:  # a worker that died for good: that input failed, the batch goes on
-            results = [ClipResult(clip=label, input=str(path), status="failed", stage="worker", reason=f"worker failed: {type(exc).__name__}: {exc}")]
-        gathered[label] = results
-        for result in results:
-            on_result(result)
-
-    if executor == "dask":
-        from .dask_executor import dask_client
-
-        with dask_client(scheduler, jobs) as client:
-            from distributed import as_completed as dask_completed
-
-            # Tasks are idempotent (outputs are renamed into place, the cache is content-addressed):
-            # one whose worker dies is run again elsewhere, up to the scheduler's allowed failures.
-            futures = {client.submit(_worker, *args, key=f"mocap-{label}-{i}", pure=False, retries=2): (path, label) for i, (args, path, label) in enumerate(zip(arguments, inputs, labels))}
-            for future in dask_completed(futures):
-                path, label = futures[future]
-                take(label, path, future.result)
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed  # not loaded by a cached rerun
-
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            pool_futures = {pool.submit(_worker, *args): (path, label) for args, path, label in zip(arguments, inputs, labels)}
-            for done in as_completed(pool_futures):
-                path, label = pool_futures[done]
-                take(label, path, done.result)
+    with dask_client(scheduler, jobs) as client:
+        # Tasks are idempotent (outputs are renamed into place, the cache is content-addressed):
+        # one whose worker dies is run again elsewhere, up to the scheduler's allowed failures.
+        futures = {client.submit(_worker, *args, key=f"mocap-{label}-{i}", pure=False, retries=2): (path, label)
+                   for i, (args, (path, label)) in enumerate(zip(arguments, pending))}
+        for future in dask_completed(futures):
+            path, label = futures[future]
+            try:
+                results = results_from_json(json.loads(future.result()))
+            except Exception as exc:  # a task that failed for good: that input failed, the batch goes on
+                results = [ClipResult(clip=label, input=str(path), status="failed", stage="worker", kind="infrastructure",
+                                      reason=f"worker failed: {type(exc).__name__}: {exc}")]
+            gathered[label] = results
+            for result in results:
+                on_result(result)
     return gathered
 
 
@@ -212,38 +315,38 @@ def run_batch(
     shard: tuple[int, int] | None = None,
     executor: str = "local",
     scheduler: str | None = None,
+    clip_timeout_s: float | None = DEFAULT_CLIP_TIMEOUT_S,
 ) -> BatchResult:
     """Run every input (or, with ``shard = (I, N)``, the I-th of N shards of them); ``on_result``
-    is called as each clip finishes. Writes OUT/summary.json (OUT/summary-shard-I-of-N.json)."""
+    is called as each clip finishes. Writes OUT/summary.json (OUT/summary-shard-I-of-N.json).
+
+    Every input that is not wholly in the cache runs in a child process of its own
+    (:mod:`.isolation`), ``jobs`` at a time, so a reader or stage that dies in native code, or a
+    clip that runs past ``clip_timeout_s``, fails that input alone."""
     started = time.perf_counter()
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
     inputs, labels = shard_inputs(inputs, shard)
-    clips: list[ClipResult] = []
-    if executor == "local" and (jobs <= 1 or len(inputs) <= 1):
-        for path, label in zip(inputs, labels):
-            for result in run_input(path, settings, cache, out_root, label, debug=debug):
-                clips.append(result)
+    # Inputs whose every stage is in the cache are written out here, without starting a child
+    # for them (a rerun of a finished batch starts none); the others go to the children.
+    done: dict[str, list[ClipResult]] = {}
+    for path, label in zip(inputs, labels):
+        cached = run_input_if_cached(path, settings, cache, out_root, label)
+        if cached is not None:
+            done[label] = cached
+            for result in cached:
                 on_result(result)
-    else:
-        # Inputs whose every stage is in the cache are written out here, without starting workers
-        # for them (a rerun of a finished batch starts none); the others go to the workers.
-        done: dict[str, list[ClipResult]] = {}
-        for path, label in zip(inputs, labels):
-            cached = run_input_if_cached(path, settings, cache, out_root, label)
-            if cached is not None:
-                done[label] = cached
-                for result in cached:
-                    on_result(result)
-        pending = [(path, label) for path, label in zip(inputs, labels) if label not in done]
+    pending = [(path, label) for path, label in zip(inputs, labels) if label not in done]
+    if pending and executor == "dask":
         cache_root = str(cache.root) if cache.root is not None else None
         arguments = [
-            (str(path), label, [str(p) for p in config_files], list(overrides), cache_root, str(out_root), debug)
+            (str(path), label, [str(p) for p in config_files], list(overrides), cache_root, str(out_root), debug, clip_timeout_s)
             for path, label in pending
         ]
-        if pending:
-            done.update(_run_parallel(arguments, [l for _, l in pending], [p for p, _ in pending], jobs, executor, scheduler, on_result))
-        clips = [r for label in labels for r in done.get(label, [])]
+        done.update(_run_dask(arguments, pending, jobs, scheduler, on_result))
+    elif pending:
+        done.update(_run_local(pending, settings, cache, out_root, jobs, debug, clip_timeout_s, on_result))
+    clips = [r for label in labels for r in done.get(label, [])]
     batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started)
     summary = batch.summary()
     atomic_write_bytes(out_root / summary_name(shard), readable_json(summary).encode("utf-8"), durable=False)

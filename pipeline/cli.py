@@ -1,8 +1,10 @@
 """The ``mocap`` command line. Only this module turns errors into exit codes.
 
-Exit status: 0 when every input succeeded, 1 when some input failed, 2 for usage and config errors,
-3 for infrastructure errors a farm should retry (a Dask scheduler out of reach). Errors are one line
-on stderr; ``--debug`` adds tracebacks.
+Exit status: 0 when every input succeeded, 1 when some input failed (a bad file, a reader that
+crashed), 2 for usage and config errors, 3 for infrastructure errors a farm should retry (a Dask
+scheduler out of reach, a full disk), 4 for an internal error (a bug: please report it). Errors
+are one line on stderr; ``--debug`` adds tracebacks. A closed output pipe (``mocap inspect F |
+head``) ends the command quietly.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 import traceback
@@ -22,6 +25,10 @@ from . import __version__
 from .errors import MocapError, UsageError
 
 _EPILOG = """\
+exit status:
+  0 every input succeeded   1 some input failed   2 usage or config error
+  3 infrastructure error worth a retry (scheduler unreachable, disk full)   4 internal error (a bug: report it)
+
 examples:
   mocap demo -o out/                          import, map, track, export on the built-in walk
   mocap run takes/ -o out/ --preview          and render each clip: frames, contact sheet, GIF, plots in report.html
@@ -62,6 +69,13 @@ def _with_preview(args: argparse.Namespace) -> None:
         args.overrides = [*args.overrides, "pipeline.stages=" + json.dumps([*stages, "preview"])]
 
 
+def _timeout_option(parser: argparse.ArgumentParser) -> None:
+    from .batch import DEFAULT_CLIP_TIMEOUT_S
+
+    parser.add_argument("--clip-timeout", type=float, default=DEFAULT_CLIP_TIMEOUT_S, metavar="SECONDS",
+                        help=f"stop a clip that runs longer and fail it alone (default {DEFAULT_CLIP_TIMEOUT_S:g}; 0: no limit)")
+
+
 def _cache_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache-dir", type=Path, metavar="DIR",
                         help="cache folder (default: pipeline.cache_dir, $MOCAP_CACHE_DIR or ~/.cache/mocap)")
@@ -82,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="run the default pipeline on the built-in walk (no input needed)")
     demo.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
+    _timeout_option(demo)
     _preview_option(demo)
     _common(demo)
     _cache_options(demo)
@@ -99,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--log-json", type=Path, metavar="FILE", help="also write one JSON line per finished clip (and a last summary line) to FILE")
     run.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                      help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
+    _timeout_option(run)
     _preview_option(run)
     _common(run)
     _cache_options(run)
@@ -238,6 +254,8 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     requested = getattr(args, "jobs", 1)
     if requested < 0:
         raise UsageError(f"-j: expected 0 (one per core) or a positive number of workers, got {requested}")
+    if not args.clip_timeout >= 0:
+        raise UsageError(f"--clip-timeout: expected 0 (no limit) or a positive number of seconds, got {args.clip_timeout:g}")
     jobs = requested if requested > 0 else (os.cpu_count() or 1)
     shard = _parse_shard(getattr(args, "shard", None))
     if getattr(args, "scheduler", None) and getattr(args, "executor", "local") != "dask":
@@ -298,7 +316,8 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     try:
         batch = run_batch(inputs, settings, cache, args.out, jobs=jobs, config_files=args.config,
                           overrides=args.overrides, debug=args.debug, on_result=on_result, shard=shard,
-                          executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None))
+                          executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None),
+                          clip_timeout_s=args.clip_timeout or None)
     finally:
         if progress is not None:
             progress.stop()
@@ -308,7 +327,7 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
         with open(args.log_json, "a", encoding="utf-8") as handle:
             handle.write(json.dumps({"event": "summary", **batch.summary()}) + "\n")
     _print_summary(out, batch, args.out, shard)
-    return 0 if not batch.failed else 1
+    return batch.exit_status
 
 
 def _print_summary(console: Any, batch: Any, out_dir: Path, shard: tuple[int, int] | None = None) -> None:
@@ -567,7 +586,7 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
 def _cmd_farm(args: argparse.Namespace) -> int:
     from .batch import collect_inputs
     from .bundle import atomic_write_bytes
-    from .farm import deadline_files, merge_summaries, openjd_template
+    from .farm import JobPaths, deadline_files, merge_summaries, openjd_bundle, openjd_command
 
     if args.farm_command == "merge":
         merged = merge_summaries(args.out, args.shards)
@@ -580,25 +599,40 @@ def _cmd_farm(args: argparse.Namespace) -> int:
     tasks = args.tasks or min(len(inputs), 64)
     if tasks < 1:
         raise UsageError(f"--tasks: expected a positive number of shards, got {args.tasks}")
-    options = [*(a for c in args.config for a in ("-c", str(Path(c).resolve()))), *(a for o in args.overrides for a in ("--set", o)), "-j", str(args.jobs)]
-    if args.no_cache:
-        options.append("--no-cache")
-    elif args.cache_dir is not None:
-        options += ["--cache-dir", str(args.cache_dir.resolve())]
+    overrides = [a for o in args.overrides for a in ("--set", o)]
     out = args.out or args.job_dir / "out"
     name = f"mocap {inputs[0].stem}" + (f" and {len(inputs) - 1} more" if len(inputs) > 1 else "")
     args.job_dir.mkdir(parents=True, exist_ok=True)
+    command = None
     if args.farm_command == "openjd":
-        files = {"template.json": json.dumps(openjd_template(inputs, out, tasks, options, name, args.job_dir), indent=2) + "\n"}
+        paths = JobPaths(inputs=[Path(p) for p in args.inputs], out=out, configs=args.config,
+                         cache_dir=None if args.no_cache else args.cache_dir)
+        options = [*overrides, "-j", str(args.jobs), *(["--no-cache"] if args.no_cache else [])]
+        files = openjd_bundle(paths, tasks, options, name, args.job_dir)
+        command = openjd_command(args.job_dir, files)
     else:
-        files = deadline_files(inputs, out, tasks, options, name)
+        options = [*(a for c in args.config for a in ("-c", str(Path(c).resolve()))), *overrides, "-j", str(args.jobs)]
+        if args.no_cache:
+            options.append("--no-cache")
+        elif args.cache_dir is not None:
+            options += ["--cache-dir", str(args.cache_dir.resolve())]
+        files = deadline_files([Path(p) for p in args.inputs], out, tasks, options, name)
     for file_name, text in files.items():
         atomic_write_bytes(args.job_dir / file_name, text.encode("utf-8"), durable=False)
         print(args.job_dir / file_name)
+    if command is not None:
+        print(f"run it here with: {shlex.join(command)}")
     return 0
 
 
 _COMMANDS = {"demo": _cmd_demo, "run": _cmd_run, "farm": _cmd_farm, "stage": _cmd_stage, "inspect": _cmd_inspect, "cache": _cmd_cache, "plugins": _cmd_plugins}
+
+
+#: A closed output pipe (``mocap inspect F | head``): quiet, with the status of a program that
+#: SIGPIPE ended (128 + 13).
+EXIT_BROKEN_PIPE = 141
+#: An unexpected exception: a bug.
+EXIT_INTERNAL = 4
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -607,6 +641,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    if args.command in ("inspect", "stage"):
+        return _isolated(args)
+    return _dispatch(args)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    """Run the command; every error becomes one line on stderr and an exit status."""
     try:
         return _COMMANDS[args.command](args)
     except MocapError as exc:
@@ -617,12 +658,58 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mocap: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
     except Exception as exc:  # a bug: one line unless --debug
         if getattr(args, "debug", False):
             traceback.print_exc()
         else:
             print(f"mocap: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
-        return 3
+        return EXIT_INTERNAL
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def _isolated(args: argparse.Namespace) -> int:
+    """A command that reads a data file (``inspect``, ``stage``), run in a child process: a reader
+    that dies in native code is one line and exit status 1, as it is for a clip of a batch."""
+    from .batch import reader_crash_reason
+    from .isolation import run_child
+
+    status = {"code": EXIT_INTERNAL}
+
+    def work(send: Any) -> None:
+        code = _dispatch(args)
+        try:
+            sys.stdout.flush()
+        except BrokenPipeError:
+            _quiet_stdout()
+            code = EXIT_BROKEN_PIPE
+        send({"kind": "exit", "status": code})
+
+    def on_message(child: Any, message: dict[str, Any]) -> None:
+        if message.get("kind") == "exit":
+            status["code"] = int(message["status"])
+
+    try:
+        child = run_child(work, on_message=on_message)
+    except KeyboardInterrupt:
+        print("mocap: interrupted", file=sys.stderr)
+        return 130
+    if child.death is None:
+        return status["code"]
+    path = args.path if args.command == "inspect" else args.input
+    stage = "import" if args.command == "inspect" else args.name
+    print(f"mocap: error: {path}: {stage}: {reader_crash_reason(path, stage, child.death)}", file=sys.stderr)
+    return 1
 
 
 if __name__ == "__main__":

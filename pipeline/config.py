@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .assets import digests
 from .errors import ConfigError
 from .registry import get_stage
 from .schema import build_config, canonical
@@ -126,6 +127,46 @@ def load_settings(config_files: Sequence[Path] = (), overrides: Sequence[str] = 
     return validate(tree)
 
 
+def _order_problem(stages: Sequence[str], configs: Mapping[str, Any]) -> tuple[str, str, str] | None:
+    """The first (consumer, artifact, later producer) where a stage reads an artifact that only a
+    later stage makes, or a ConfigError for a stage that nothing before it can feed."""
+    available = {"file"}
+    classes = [get_stage(name) for name in stages]
+    for index, (name, cls) in enumerate(zip(stages, classes)):
+        for artifact in cls.consumes:
+            if artifact in available:
+                continue
+            later = [other for other, c in zip(stages[index + 1 :], classes[index + 1 :]) if artifact in c.produces]
+            if later:
+                return name, artifact, later[0]
+        if cls.consumes and not cls().inputs_for(configs[name], dict.fromkeys(available)):
+            raise ConfigError(f"pipeline.stages: stage {name!r} reads one of {list(cls.consumes)}, which no stage before it "
+                              f"produces (they give {sorted(available - {'file'})}); stages: {list(stages)}")
+        available |= set(cls.produces)
+        if "clips" in cls.produces:  # the runner splits the import stage's clips into one source each
+            available = (available - {"clips", "file"}) | {"source"}
+    return None
+
+
+def check_order(stages: Sequence[str], configs: Mapping[str, Any]) -> None:
+    """A ConfigError when a stage reads an artifact that only a later stage produces (its work would
+    be lost, or done on the wrong input), naming both stages and an order that works."""
+    problem = _order_problem(stages, configs)
+    if problem is None:
+        return
+    consumer, artifact, producer = problem
+    order = [s for s in stages if s != producer]
+    order.insert(order.index(consumer), producer)
+    hint = f"put {producer!r} before {consumer!r}: {order}"
+    try:
+        if _order_problem(order, configs) is not None:
+            hint = f"put {producer!r} before {consumer!r}"
+    except ConfigError:
+        hint = f"put {producer!r} before {consumer!r}"
+    raise ConfigError(f"pipeline.stages: {consumer!r} reads {artifact!r}, which {producer!r} produces, but {producer!r} "
+                      f"comes after it in {list(stages)}; {hint}")
+
+
 def validate(tree: Mapping[str, Any]) -> Settings:
     unknown = sorted(set(tree) - {"pipeline", "stages"})
     if unknown:
@@ -141,6 +182,9 @@ def validate(tree: Mapping[str, Any]) -> Settings:
         except Exception as exc:
             raise ConfigError(f"pipeline.stages: {exc}") from None
         configs[name] = build_config(cls.Config, stage_tables.get(name, {}), f"stages.{name}")
+    check_order(pipeline.stages, configs)
+    for name in pipeline.stages:  # every file a setting names must be there and readable
+        digests(get_stage(name)().assets(configs[name]).items())
     for name, table in stage_tables.items():
         if name in configs:
             continue

@@ -2,7 +2,8 @@
 
 Every error the library raises on purpose derives from :class:`MocapError`. Each carries a one-line
 message that names where the problem is (file and line, config key, joint and frame) and what is
-wrong. Only the CLI turns these into exit codes: 1 for a failed input, 2 for usage and config errors.
+wrong. Only the CLI turns these into exit codes: 1 for a failed input, 2 for usage and config
+errors, 3 for infrastructure errors worth a retry; any other exception is a bug (4).
 """
 
 from __future__ import annotations

@@ -76,14 +76,25 @@ def _validate_format(ep: EntryPoint, obj: object) -> Format:
     return obj
 
 
+def _unique(group: str, kind: str) -> list[EntryPoint]:
+    """The group's entry points, one per name. The same entry point seen twice (a distribution on
+    sys.path twice) counts once; two that differ under one name are an error naming both, since
+    one would shadow the other."""
+    chosen: dict[str, EntryPoint] = {}
+    for ep in entry_points(group=group):
+        other = chosen.get(ep.name)
+        if other is None:
+            chosen[ep.name] = ep
+        elif other.value != ep.value or _origin(other) != _origin(ep):
+            raise PluginError(f"two plug-ins register the {kind} {ep.name!r}: {_origin(other)} and {_origin(ep)}; "
+                              f"uninstall one or rename its entry point")
+    return list(chosen.values())
+
+
 @functools.cache
 def stages() -> dict[str, type[Stage]]:
     """Every installed stage by name."""
-    found: dict[str, type[Stage]] = {}
-    for ep in entry_points(group=STAGE_GROUP):
-        if ep.name in found:
-            continue  # the same distribution seen twice on sys.path
-        found[ep.name] = _validate_stage(ep, _load(ep))
+    found = {ep.name: _validate_stage(ep, _load(ep)) for ep in _unique(STAGE_GROUP, "stage")}
     return dict(sorted(found.items()))
 
 
@@ -98,11 +109,7 @@ def get_stage(name: str) -> type[Stage]:
 @functools.cache
 def formats() -> dict[str, Format]:
     """Every installed file format by name."""
-    found: dict[str, Format] = {}
-    for ep in entry_points(group=CONVERTER_GROUP):
-        if ep.name in found:
-            continue
-        found[ep.name] = _validate_format(ep, _load(ep))
+    found = {ep.name: _validate_format(ep, _load(ep)) for ep in _unique(CONVERTER_GROUP, "format")}
     return dict(sorted(found.items()))
 
 

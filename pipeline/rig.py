@@ -17,11 +17,12 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .assets import Asset, packaged
 from .conventions import RIG_BONES, RIG_PARENTS
 from .errors import ConfigError
 from .skeleton import Skeleton
 
-__all__ = ["Dof", "Shape", "Control", "Bone", "Rig", "load_rig", "rig_presets"]
+__all__ = ["Dof", "Shape", "Control", "Bone", "Rig", "load_rig", "rig_presets", "rig_assets"]
 
 JointKind = Literal["free", "ball", "universal", "hinge"]
 _DOF_COUNT = {"free": 0, "ball": 3, "universal": 2, "hinge": 1}
@@ -215,6 +216,22 @@ def _with_base(where: str, data: dict[str, Any]) -> dict[str, Any]:
         raise ConfigError(f"{where}: unknown bones {unknown}. Valid bones: {list(RIG_BONES)}")
     bones = {name: {**table, **overrides.get(name, {})} for name, table in base_bones.items()}
     return {**base_data, **{k: v for k, v in data.items() if k != "base"}, "bones": bones}
+
+
+def rig_assets(preset: str | Path, setting: str) -> dict[str, Asset]:
+    """The files a rig is read from, by ``setting`` (the config key that names it): a preset's
+    packaged TOML, or a rig file and the preset its ``base`` names (for cache keys)."""
+    try:
+        where, data = _read_rig(preset)  # an unknown preset is an error that lists the valid ones
+    except ConfigError as exc:
+        raise ConfigError(f"{setting}: {exc}") from None
+    if Path(preset).suffix != ".toml":
+        return {setting: packaged(f"rig/{preset}.toml")}
+    found: dict[str, Asset] = {setting: Path(preset)}
+    base = data.get("base")
+    if isinstance(base, str) and base in rig_presets():
+        found[f"{setting}.base"] = packaged(f"rig/{base}.toml")
+    return found
 
 
 def load_rig(preset: str | Path = "paper18") -> Rig:

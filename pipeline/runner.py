@@ -8,6 +8,7 @@ them. The first stage (``import``) yields one or more clips; each clip then runs
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import time
@@ -19,18 +20,30 @@ from pathlib import Path
 from typing import Any
 
 from .artifacts import FileSet, decode_artifacts, encode_artifacts
+from .assets import digests
 from .bundle import atomic_write_bytes
 from .cache import Cache, stage_key
 from .config import Settings
-from .errors import MocapError
+from .errors import InfrastructureError, MocapError
+from .names import safe_component, unique_components
 from .registry import get_stage
 from .report_html import clip_page, timeline_from_json
 from .stage import InputFile, Stage, StageContext
 
-__all__ = ["StageRecord", "ClipResult", "run_input", "run_input_if_cached", "output_dir_name", "readable_json"]
+__all__ = ["StageRecord", "ClipResult", "FailureKind", "run_input", "run_input_if_cached", "clip_folder_names", "write_report", "readable_json"]
 
 
 _TIMELINE = "preview/timeline.json"  # the preview stage's series, plotted in report.html
+
+#: Why a clip failed: ``input`` (the file or its settings), ``crash`` (native code died or the
+#: clip ran past its time limit), ``infrastructure`` (worth a retry: a full disk, a lost
+#: scheduler) or ``internal`` (a bug in mocap or a plug-in).
+FailureKind = str
+
+#: Events a run reports as it goes (``run_input(events=...)``): ``{"kind": "clip", "clip": name}``
+#: when a clip starts, ``{"kind": "stage", "clip": name, "stage": stage}`` before each stage runs
+#: or loads, ``{"kind": "result", "result": {...}}`` when a clip's result is final.
+Events = Callable[[dict[str, Any]], None]
 
 
 @dataclass
@@ -46,11 +59,13 @@ class StageRecord:
 class ClipResult:
     """What happened to one clip (or to a file that failed before its clips were known)."""
 
-    clip: str
+    clip: str  # the clip's folder under OUT
     input: str
+    take: str | None = None  # the clip's name as the file has it
     status: str = "ok"  # "ok" or "failed"
     stage: str | None = None  # the stage that failed
     reason: str | None = None  # one line
+    kind: FailureKind | None = None  # why it failed (see FailureKind)
     stages: list[StageRecord] = field(default_factory=list)
     outputs: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
@@ -90,12 +105,13 @@ def _sub_key(key: str, name: str) -> str:
     return hashlib.sha256(f"{key}/{name}".encode()).hexdigest()
 
 
-def output_dir_name(label: str, path: Path, clip: str, clip_count: int) -> str:
-    """The folder name of a clip under OUT: the input's label, plus ``@take`` for multi-clip files."""
-    if clip_count == 1:
-        return label
-    suffix = clip[len(path.stem) :] if clip.startswith(path.stem) else f"@{clip}"
-    return f"{label}{suffix}"
+def clip_folder_names(label: str, path: Path, clips: list[str]) -> list[str]:
+    """The folder name of each clip of an input under OUT: the input's label, plus ``@take`` for
+    a file of several clips; every name a safe path component (:mod:`.names`), unique."""
+    if len(clips) == 1:
+        return [label]
+    names = [f"{label}{clip[len(path.stem):]}" if clip.startswith(f"{path.stem}@") else f"{label}@{clip}" for clip in clips]
+    return unique_components(names)
 
 
 def _summary_from_meta(entry: Mapping[str, Any]) -> dict[str, Any]:
@@ -118,16 +134,34 @@ class _NotCached(Exception):
 
 
 class _Failure(Exception):
-    def __init__(self, stage: str, reason: str, tb: str | None = None) -> None:
+    def __init__(self, stage: str, reason: str, tb: str | None = None, kind: FailureKind = "input") -> None:
         super().__init__(reason)
         self.stage = stage
         self.reason = reason
         self.tb = tb
+        self.kind = kind
 
 
 def _one_line(exc: BaseException) -> str:
-    text = str(exc) if isinstance(exc, MocapError) else f"internal error: {type(exc).__name__}: {exc}"
+    if isinstance(exc, MocapError):
+        text = str(exc)
+    elif isinstance(exc, MemoryError):
+        text = "ran out of memory"
+    else:
+        text = f"internal error: {type(exc).__name__}: {exc}"
     return " ".join(text.split())
+
+
+def failure_kind(exc: BaseException) -> FailureKind:
+    """What an exception that failed a clip says about the failure."""
+    if isinstance(exc, InfrastructureError) or (isinstance(exc, OSError) and exc.errno in _RETRY_ERRNOS):
+        return "infrastructure"
+    if isinstance(exc, MemoryError):
+        return "crash"
+    return "input" if isinstance(exc, MocapError) else "internal"
+
+
+_RETRY_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.ESTALE, errno.ETIMEDOUT, errno.ENETDOWN, errno.ENETUNREACH}
 
 
 @dataclass
@@ -157,13 +191,14 @@ def _run_stage(
                                    f"the stages before it produce {sorted(available)}")
     try:
         fingerprint = dict(stage.fingerprint(config, context))
+        assets = digests(stage.assets(config).items())
     except MocapError as exc:
-        raise _Failure(stage.name, _one_line(exc)) from None
+        raise _Failure(stage.name, _one_line(exc), kind=failure_kind(exc)) from None
     key = stage_key(
         stage.name,
         stage.version,
         settings.canonical_config(stage.name),
-        {**{n: available[n].key for n in names}, **{f"+{k}": v for k, v in fingerprint.items()}},
+        {**{n: available[n].key for n in names}, **{f"+{k}": v for k, v in fingerprint.items()}, **{f"@{k}": v for k, v in assets.items()}},
     )
     started = time.perf_counter()
     run_context = replace(context, seed_key=key)
@@ -175,9 +210,9 @@ def _run_stage(
         except _Failure:
             raise
         except MocapError as exc:
-            raise _Failure(stage.name, _one_line(exc)) from None
+            raise _Failure(stage.name, _one_line(exc), kind=failure_kind(exc)) from None
         except Exception as exc:  # a bug in a stage: reported for this clip, the batch goes on
-            raise _Failure(stage.name, _one_line(exc), traceback.format_exc() if debug else None) from None
+            raise _Failure(stage.name, _one_line(exc), traceback.format_exc() if debug else None, failure_kind(exc)) from None
 
     meta = cache.load_meta(key)
     if meta is None and cached_only:
@@ -252,9 +287,11 @@ def run_input(
     *,
     debug: bool = False,
     progress: Callable[[int, int], None] = lambda done, total: None,
+    events: Events = lambda event: None,
 ) -> list[ClipResult]:
-    """Run the pipeline on one input file; writes OUT/<clip>/ and returns one result per clip."""
-    return _run_input_stages(path, settings, cache, out_root, label, debug, progress, cached_only=False)
+    """Run the pipeline on one input file; writes OUT/<clip>/ and returns one result per clip.
+    ``events`` hears what happens as it happens (see :data:`Events`)."""
+    return _run_input_stages(path, settings, cache, out_root, label, debug, progress, cached_only=False, events=events)
 
 
 def run_input_if_cached(path: Path, settings: Settings, cache: Cache, out_root: Path, label: str) -> list[ClipResult] | None:
@@ -277,52 +314,63 @@ def _run_input_stages(
     debug: bool,
     progress: Callable[[int, int], None],
     cached_only: bool,
+    events: Events = lambda event: None,
 ) -> list[ClipResult]:
     started = time.perf_counter()
     path = Path(path)
+    label = safe_component(label)
     stages = [get_stage(name)() for name in settings.pipeline.stages]
     head = ClipResult(clip=label, input=str(path))
 
-    def fail(result: ClipResult, stage: str, reason: str, tb: str | None = None) -> None:
-        result.status, result.stage, result.reason, result.traceback = "failed", stage, reason, tb
+    def fail(result: ClipResult, stage: str, reason: str, tb: str | None = None, kind: FailureKind = "input") -> None:
+        result.status, result.stage, result.reason, result.traceback, result.kind = "failed", stage, reason, tb, kind
 
+    def finished(result: ClipResult) -> ClipResult:
+        events({"kind": "result", "result": result.to_json()})
+        return result
+
+    events({"kind": "clip", "clip": label})
     try:
         digest = cache.digest(path)
     except OSError as exc:
-        fail(head, stages[0].name, f"{path}: cannot read ({exc.strerror or exc})")
+        fail(head, stages[0].name, f"{path}: cannot read ({exc.strerror or exc})", kind=failure_kind(exc))
         head.seconds = time.perf_counter() - started
-        return [head]
+        return [finished(head)]
 
     first = stages[0]
     base = StageContext(clip=label, input_path=path, warn=head.warnings.append, progress=progress, seed=settings.pipeline.seed)
     try:
         if "file" not in first.consumes:
             raise _Failure(first.name, f"the first stage must read the input file; {first.name!r} consumes {list(first.consumes)}")
+        events({"kind": "stage", "clip": label, "stage": first.name})
         outcome = _run_stage(first, settings, cache, {"file": _Lazy(digest, value=InputFile(path, digest))}, base, debug, cached_only)
         head.stages.append(outcome.record)
         if "clips" not in outcome.outputs:
             raise _Failure(first.name, f"stage {first.name!r} produced no clips")
         clip_entries = outcome.meta["artifacts"]["clips"]["meta"]["clips"]
     except _Failure as failure:
-        fail(head, failure.stage, failure.reason, failure.tb)
+        fail(head, failure.stage, failure.reason, failure.tb, failure.kind)
         head.seconds = time.perf_counter() - started
-        _write_report(out_root / label, head)
-        return [head]
+        write_report(out_root / label, head)
+        return [finished(head)]
 
     results: list[ClipResult] = []
     clips = outcome.outputs["clips"]
     shared_seconds = time.perf_counter() - started
-    for index, entry in enumerate(clip_entries):
+    folders = clip_folder_names(label, path, [str(entry["name"]) for entry in clip_entries])
+    for index, (entry, out_name) in enumerate(zip(clip_entries, folders)):
         clip_started = time.perf_counter()
-        out_name = output_dir_name(label, path, entry["name"], len(clip_entries))
-        result = ClipResult(clip=out_name, input=str(path), stages=list(head.stages), warnings=list(head.warnings),
-                            motion=_summary_from_meta(entry))
-        available = {"source": _Lazy(_sub_key(clips.key, entry["name"]), loader=lambda i=index: clips.get().motions[i])}
+        if index:
+            events({"kind": "clip", "clip": out_name})
+        result = ClipResult(clip=out_name, input=str(path), take=str(entry["name"]), stages=list(head.stages),
+                            warnings=list(head.warnings), motion=_summary_from_meta(entry))
+        available = {"source": _Lazy(_sub_key(clips.key, f"{index}/{entry['name']}"), loader=lambda i=index: clips.get().motions[i])}
         output_state: dict[str, Any] | None = None
         timeline: bytes | None = None
         try:
             for stage in stages[1:]:
                 context = replace(base, clip=out_name, warn=result.warnings.append)
+                events({"kind": "stage", "clip": out_name, "stage": stage.name})
                 step = _run_stage(stage, settings, cache, available, context, debug, cached_only)
                 result.stages.append(step.record)
                 available.update(step.outputs)
@@ -344,30 +392,33 @@ def _run_input_stages(
                     output_state = {"files_key": files.key, "files": written}
                     timeline = files.get().files.get(_TIMELINE)
         except _Failure as failure:
-            fail(result, failure.stage, failure.reason, failure.tb)
+            fail(result, failure.stage, failure.reason, failure.tb, failure.kind)
         except MocapError as exc:
-            fail(result, "output", _one_line(exc))
+            fail(result, "output", _one_line(exc), kind=failure_kind(exc))
         except OSError as exc:
-            fail(result, "output", f"{out_root / out_name}: {exc.strerror or exc}")
+            fail(result, "output", f"{out_root / out_name}: {exc.strerror or exc}", kind=failure_kind(exc))
         result.seconds = (time.perf_counter() - clip_started) + (shared_seconds if index == 0 else 0.0)
-        _write_report(out_root / out_name, result, output_state, timeline)
-        results.append(result)
+        write_report(out_root / out_name, result, output_state, timeline)
+        results.append(finished(result))
     return results
 
 
-def _write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None,
-                  timeline: bytes | None = None) -> None:
+def write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None,
+                 timeline: bytes | None = None) -> None:
     """report.json, and report.html beside it (with the plots of the preview's ``timeline`` when
-    it made one)."""
+    it made one). A report that cannot be written adds a warning to ``result``; the summary
+    still carries the result."""
     data = result.to_json()
     if output_state is not None:
         data["output_state"] = output_state
+    target = folder / "report.json"
     try:
-        atomic_write_bytes(folder / "report.json", readable_json(data).encode("utf-8"), durable=False)
+        atomic_write_bytes(target, readable_json(data).encode("utf-8"), durable=False)
+        target = folder / "report.html"
         page = clip_page(data, timeline_from_json(timeline) if timeline else None)
-        atomic_write_bytes(folder / "report.html", page.encode("utf-8"), durable=False, skip_identical=True)
-    except OSError:
-        pass  # the summary still carries the result
+        atomic_write_bytes(target, page.encode("utf-8"), durable=False, skip_identical=True)
+    except OSError as exc:
+        result.warnings.append(f"report: cannot write {target} ({exc.strerror or exc})")
 
 
 def readable_json(value: Any, depth: int = 2, _level: int = 0) -> str:

@@ -39,6 +39,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .assets import Asset
+
 __all__ = ["Stage", "StageContext", "InputFile"]
 
 
@@ -93,6 +95,13 @@ class Stage(ABC):
         named artifacts enter the cache key and are loaded.
         """
         return tuple(n for n in self.consumes if n in available)
+
+    def assets(self, config: Any) -> Mapping[str, Asset]:
+        """Every file this run reads besides its input artifacts, by the setting that names it
+        (``{"stages.track.rig": Path("myrig.toml")}``; packaged presets too). Their content hashes
+        enter the cache key (:mod:`~mocap.pipeline.assets`), so an edited file is recomputed.
+        Default: none."""
+        return {}
 
     def fingerprint(self, config: Any, context: "StageContext") -> Mapping[str, str]:
         """Extra facts that change this stage's output and so belong in its cache key (default none).

@@ -10,7 +10,7 @@ import numpy as np
 from mocap.converters.bvh import read_bvh
 from mocap.pipeline import world_positions
 
-from .conftest import BVH_DIR, run_cli
+from .conftest import BVH_DIR, DATA, WALK, run_cli
 
 RUN = BVH_DIR / "cmu_cgspeed_09_03_run.bvh"
 
@@ -118,3 +118,27 @@ def test_a_terminal_gets_progress_bars_per_stage_and_no_progress_lines(tmp_path:
         assert bar in text
     assert "files/min" in text and "stage runs cached" in text and "failed" in text
     assert "PROGRESS:" not in text  # those are for logs
+
+
+def test_a_closed_output_pipe_ends_inspect_quietly(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader is gone before mocap writes a line (``mocap inspect F | head`` once head has its lines)
+    try:
+        result = subprocess.run([sys.executable, "-m", "mocap.pipeline.cli", "inspect", str(RUN)], stdout=write_end,
+                                stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write_end)
+    assert (result.returncode, result.stderr) == (141, "")  # quiet, with the status SIGPIPE would give
+
+
+def test_a_report_that_cannot_be_written_is_a_warning(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    (out / "walk" / "report.json").mkdir(parents=True)  # a folder where the report goes
+    result = run_cli("run", WALK, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","export"]')
+    assert result.returncode == 0, result.stderr
+    assert f"warning walk: report: cannot write {out / 'walk' / 'report.json'}" in result.stderr
+    assert json.loads((out / "summary.json").read_text())["succeeded"] == 1  # the summary still has the clip

@@ -21,7 +21,8 @@ from mocap.pipeline.kinematics import world_positions
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, MocapError, StageError
 from mocap.pipeline.motion import Motion
-from mocap.pipeline.rig import load_rig
+from mocap.pipeline.assets import Asset, packaged
+from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
 
@@ -87,11 +88,15 @@ class MapStage(Stage):
     produces = ("rig", "mapping")
     Config = MapConfig
 
-    def fingerprint(self, config: MapConfig, context: StageContext) -> MappingABC[str, str]:
+    def assets(self, config: MapConfig) -> MappingABC[str, Asset]:
+        """The rig, and the mapping file or the packaged presets the mapping comes from."""
+        found: dict[str, Asset] = dict(rig_assets(config.rig, "stages.map.rig"))
         if config.mapping_file:
-            path = Path(config.mapping_file)
-            return {"mapping_file": path.read_text(encoding="utf-8") if path.is_file() else "missing"}
-        return {}
+            found["stages.map.mapping_file"] = Path(config.mapping_file)
+        elif config.preset != "topology":
+            names = preset_names() if config.preset == "auto" else [config.preset]
+            found.update((f"stages.map.preset.{name}", packaged(f"mappings/{name}.toml")) for name in names)
+        return found
 
     def run(self, inputs: MappingABC[str, Any], config: MapConfig, context: StageContext) -> MappingABC[str, Any]:
         source: Motion = inputs["source"]

@@ -35,7 +35,8 @@ from mocap.pipeline.artifacts import FileSet
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, StageError
 from mocap.pipeline.motion import Motion
-from mocap.pipeline.rig import load_rig
+from mocap.pipeline.assets import Asset
+from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
 
 __all__ = ["PreviewConfig", "PreviewStage"]
@@ -126,6 +127,10 @@ class PreviewStage(Stage):
         motion = "rig" if "rig" in available else "source"  # source: a clip already on the rig (the demo walk)
         extras = [n for n in ("reference", "trace", "tracking", "files") if n in available and (n != "reference" or config.ghost)]
         return (motion, *extras) if motion in available else ()
+
+    def assets(self, config: PreviewConfig) -> Mapping[str, Asset]:
+        """The rig whose character is drawn."""
+        return rig_assets(config.rig, "stages.preview.rig")
 
     def fingerprint(self, config: PreviewConfig, context: StageContext) -> Mapping[str, str]:
         return {"clip": context.clip, "renderer": _versions()}

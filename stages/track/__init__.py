@@ -18,6 +18,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import metadata, resources
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -27,7 +28,8 @@ from mocap.pipeline.artifacts import Report, Trace
 from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
 from mocap.pipeline.errors import ConfigError, StageError
 from mocap.pipeline.motion import Motion
-from mocap.pipeline.rig import load_rig
+from mocap.pipeline.assets import Asset, asset_digest, packaged
+from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
 
 # The MuJoCo modules (.body, .reference, .simulate, .balance, .output) are imported when the stage
@@ -95,6 +97,9 @@ class TrackConfig:
         fall_style: when balance is lost, "tracked" blends into the falling reference for the fall's
             direction and tracks it; "ragdoll" goes limp (the paper's comparison).
         fall_blend: seconds over which the current pose blends into the falling reference.
+        falls: a folder of falling references of your own, ``fall_front.bvh``, ``fall_back.bvh``,
+            ``fall_left.bvh`` and ``fall_right.bvh`` on the rig's skeleton; "" takes the authored
+            ones (``configs/motions``).
         perturbations: pushes and pulls.
         random_pushes: extra pushes for robustness sweeps, ``{count, impulse_range, seed}``.
     """
@@ -112,6 +117,7 @@ class TrackConfig:
     swing_friction: float = 0.2
     fall_style: Literal["tracked", "ragdoll"] = "tracked"
     fall_blend: float = 0.3
+    falls: str = ""
     perturbations: tuple[Perturbation, ...] = ()
     random_pushes: RandomPushes = RandomPushes()
 
@@ -171,26 +177,38 @@ def _pushes(perturbations: list[Perturbation], motion: Motion) -> list[Any]:
 _FALL_TARGETS: dict[tuple[Any, ...], np.ndarray] = {}
 
 
-def _fall_reference(direction: str, character: Any, control_rate: float) -> np.ndarray:
-    """Joint targets ``(T, D)`` of the authored falling reference ``configs/motions/fall_<direction>.bvh``
-    (read-only), computed once per process for each rate and set of joints."""
+def fall_assets(folder: str) -> dict[str, Asset]:
+    """The falling reference of each direction: ``fall_<direction>.bvh`` in ``folder``, or the
+    authored ones in ``configs/motions`` for ``""``."""
+    if folder:
+        return {f"stages.track.falls.{d}": Path(folder) / f"fall_{d}.bvh" for d in FALL_DIRECTIONS}
+    return {f"stages.track.falls.{d}": packaged(f"motions/fall_{d}.bvh") for d in FALL_DIRECTIONS}
+
+
+def _fall_reference(direction: str, source: Asset, character: Any, control_rate: float) -> np.ndarray:
+    """Joint targets ``(T, D)`` of the falling reference read from ``source`` (read-only), computed
+    once per process for each file content, rate and set of joints."""
     from .reference import build_reference
 
-    key = (direction, control_rate, character.bones, *(a.tobytes() for a in (character.dof_bone, character.dof_axes, character.lower, character.upper)))
+    digest = asset_digest(source, setting=f"stages.track.falls.{direction}")
+    key = (digest, control_rate, character.bones, *(a.tobytes() for a in (character.dof_bone, character.dof_axes, character.lower, character.upper)))
     if key not in _FALL_TARGETS:
-        targets = build_reference(_fall_motion(direction), character, control_rate).q
+        targets = build_reference(_fall_motion(source, digest), character, control_rate).q
         targets.flags.writeable = False
         _FALL_TARGETS[key] = targets
     return _FALL_TARGETS[key]
 
 
-@functools.cache
-def _fall_motion(direction: str) -> Motion:
-    """The authored falling reference, read once per process (every track run needs all four)."""
+@functools.lru_cache(maxsize=16)
+def _fall_motion(source: Asset, digest: str) -> Motion:
+    """A falling reference, read once per process and content (every track run needs all four)."""
     from mocap.converters.bvh import read_bvh
 
-    with resources.as_file(resources.files("mocap.configs").joinpath(f"motions/fall_{direction}.bvh")) as path:
+    with resources.as_file(source) as path:
         (fall,) = read_bvh(path)
+    if tuple(fall.skeleton.names) != RIG_BONES:
+        raise ConfigError(f"{source}: a falling reference must be on the 18-bone rig (joints {list(RIG_BONES)[:3]}...), "
+                          f"got {list(fall.skeleton.names)[:3]}...")
     return fall
 
 
@@ -216,6 +234,10 @@ class TrackStage(Stage):
     def inputs_for(self, config: TrackConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
         return ("rig",) if "rig" in available else ("source",)
 
+    def assets(self, config: TrackConfig) -> Mapping[str, Asset]:
+        """The rig and the four falling references."""
+        return {**rig_assets(config.rig, "stages.track.rig"), **fall_assets(config.falls)}
+
     def fingerprint(self, config: TrackConfig, context: StageContext) -> Mapping[str, str]:
         return {"mujoco": mujoco_version()}
 
@@ -228,6 +250,7 @@ class TrackStage(Stage):
 
         motion: Motion = inputs["rig"] if "rig" in inputs else inputs["source"]
         rig = load_rig(config.rig)
+        falls = fall_assets(config.falls)
         perturbations = [*config.perturbations, *_random_perturbations(config, motion)]
         nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
         started = time.perf_counter()
@@ -253,7 +276,7 @@ class TrackStage(Stage):
                         max_force_n=config.root_assist * character.total_mass_kg * 9.81,
                         pushed=tuple((p.time, p.time + p.duration) for p in perturbations),
                     ),
-                    falls={d: _fall_reference(d, character, config.control_rate) for d in FALL_DIRECTIONS},
+                    falls={d: _fall_reference(d, falls[f"stages.track.falls.{d}"], character, config.control_rate) for d in FALL_DIRECTIONS},
                     fall_style=config.fall_style,
                     fall_blend_s=config.fall_blend,
                     progress=context.progress,

@@ -143,3 +143,78 @@ def test_bundle_metadata_reads_the_first_member_and_still_refuses_damaged_files(
             target.writestr(name, source.read(name))
     assert read_bundle_meta(tmp_path / "other.mcb") == ("artifacts", {"answer": 42})
     assert np.array_equal(read_bundle(tmp_path / "other.mcb").arrays["a"], np.arange(1000.0))
+
+
+# Files a setting names enter the key by their content: an edit recomputes the stages that read
+# them (and those after), an unchanged rerun is all cache hits.
+
+WALK_FILE = BVH_DIR / "bvhtoolbox_walk01.bvh"
+PACKAGED = Path(__file__).resolve().parents[2] / "configs"
+
+
+def _cached(out: Path, cache_dir: Path, *settings: str) -> list[str]:
+    result = run_cli("run", WALK_FILE, "-o", out, "--cache-dir", cache_dir, *(a for s in settings for a in ("--set", s)))
+    assert result.returncode == 0, result.stderr
+    return stage_flags(json.loads((out / "summary.json").read_text()))["bvhtoolbox_walk01"]
+
+
+def test_an_edited_rig_file_recomputes_every_stage_that_reads_it(tmp_path: Path, cache_dir: Path) -> None:
+    rig = tmp_path / "myrig.toml"
+    rig.write_text((PACKAGED / "rig" / "paper18.toml").read_text())
+    settings = (f'stages.map.rig="{rig}"', f'stages.track.rig="{rig}"')
+    out = tmp_path / "out"
+    assert _cached(out, cache_dir, *settings) == []
+    first = (out / "bvhtoolbox_walk01" / "bvhtoolbox_walk01.bvh").read_bytes()
+    assert _cached(out, cache_dir, *settings) == ["import", "map", "track", "export"]
+    text = rig.read_text()
+    assert "mass_kg = 15.0" in text  # the torso's, Table I
+    rig.write_text(text.replace("mass_kg = 15.0", "mass_kg = 20.0", 1))
+    assert _cached(out, cache_dir, *settings) == ["import"]
+    assert (out / "bvhtoolbox_walk01" / "bvhtoolbox_walk01.bvh").read_bytes() != first  # a heavier torso moves otherwise
+    assert _cached(out, cache_dir, *settings) == ["import", "map", "track", "export"]
+
+
+def test_an_edited_rig_base_preset_is_part_of_the_key(tmp_path: Path) -> None:
+    from mocap.pipeline.rig import rig_assets
+
+    rig = tmp_path / "light.toml"
+    rig.write_text('base = "paper18"\n[bones.torso]\nmass_kg = 12.0\n')
+    assets = rig_assets(str(rig), "stages.track.rig")
+    assert set(assets) == {"stages.track.rig", "stages.track.rig.base"}
+    assert Path(str(assets["stages.track.rig.base"])).name == "paper18.toml"
+
+
+def test_an_edited_mapping_file_recomputes_map_and_after(tmp_path: Path, cache_dir: Path) -> None:
+    mapping = tmp_path / "walk.toml"
+    out = tmp_path / "out"
+    saved = run_cli("inspect", WALK_FILE, "--save-mapping", mapping)
+    assert saved.returncode == 0, saved.stderr
+    setting = f'stages.map.mapping_file="{mapping}"'
+    assert _cached(out, cache_dir, setting) == []
+    assert _cached(out, cache_dir, setting) == ["import", "map", "track", "export"]
+    mapping.write_text(mapping.read_text() + "\n# edited: the same mapping, other bytes\n")
+    assert _cached(out, cache_dir, setting) == ["import"]
+    assert _cached(out, cache_dir, setting) == ["import", "map", "track", "export"]
+
+
+def test_an_edited_falling_reference_recomputes_track_and_after(tmp_path: Path, cache_dir: Path) -> None:
+    falls = tmp_path / "falls"
+    falls.mkdir()
+    for direction in ("front", "back", "left", "right"):
+        (falls / f"fall_{direction}.bvh").write_bytes((PACKAGED / "motions" / f"fall_{direction}.bvh").read_bytes())
+    setting = f'stages.track.falls="{falls}"'
+    out = tmp_path / "out"
+    assert _cached(out, cache_dir, setting) == []
+    assert _cached(out, cache_dir, setting) == ["import", "map", "track", "export"]
+    fall = falls / "fall_left.bvh"
+    fall.write_bytes(fall.read_bytes() + b"\n")
+    assert _cached(out, cache_dir, setting) == ["import", "map"]
+    assert _cached(out, cache_dir, setting) == ["import", "map", "track", "export"]
+
+
+@pytest.mark.parametrize("setting", ["stages.track.rig", "stages.map.mapping_file", "stages.track.falls"])
+def test_a_file_a_setting_names_that_is_not_there_is_a_config_error_before_any_work(setting: str, tmp_path: Path) -> None:
+    missing = tmp_path / ("gone" if setting.endswith("falls") else "gone.toml")
+    result = run_cli("run", WALK_FILE, "-o", tmp_path / "out", "--no-cache", "--set", f'{setting}="{missing}"')
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert str(missing) in result.stderr and not (tmp_path / "out").exists()

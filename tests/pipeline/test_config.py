@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -70,3 +71,35 @@ def test_cli_config_errors_exit_2_with_one_line(tmp_path: Path) -> None:
     bad.write_text("[stages.export\n")
     result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "out", "-c", bad)
     assert result.returncode == 2 and f"{bad}: invalid TOML" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("stages", "message"),
+    [
+        # preview adds its images to the files export makes; before export, export's files replace them
+        (["import", "track", "preview", "export"],
+         "pipeline.stages: 'preview' reads 'files', which 'export' produces, but 'export' comes after it in "
+         "['import', 'track', 'preview', 'export']; put 'export' before 'preview': ['import', 'track', 'export', 'preview']"),
+        # track would simulate the source skeleton, which is not the rig
+        (["import", "track", "map", "export"],
+         "'track' reads 'rig', which 'map' produces, but 'map' comes after it in ['import', 'track', 'map', 'export']; "
+         "put 'map' before 'track': ['import', 'map', 'track', 'export']"),
+        (["map", "export"], "pipeline.stages: stage 'map' reads one of ['source'], which no stage before it produces"),
+    ],
+)
+def test_a_stage_order_that_would_lose_work_is_refused_before_any(stages: list[str], message: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_settings([], [f"pipeline.stages={json.dumps(stages)}"])
+    assert message in str(info.value)
+
+
+@pytest.mark.parametrize("stages", [["import", "map", "track", "export", "preview"], ["import", "track", "export"], ["import", "export"],
+                                    ["import", "map", "export"], ["import", "track", "export", "preview"]])
+def test_orders_that_work_are_accepted(stages: list[str]) -> None:
+    assert load_settings([], [f"pipeline.stages={json.dumps(stages)}"]).pipeline.stages == tuple(stages)
+
+
+def test_the_cli_refuses_a_lossy_order_with_exit_2_and_writes_nothing(tmp_path: Path) -> None:
+    result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", "-o", tmp_path / "out", "--set", 'pipeline.stages=["import","track","preview","export"]')
+    assert result.returncode == 2 and result.stderr.count("\n") == 1
+    assert "put 'export' before 'preview'" in result.stderr and not (tmp_path / "out").exists()

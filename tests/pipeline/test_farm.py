@@ -15,20 +15,55 @@ OPENJD = Path(sys.executable).with_name("openjd")
 INPUTS = [REPO / "configs" / "motions" / "walk.bvh", DATA / "bvh" / "cmu_cgspeed_09_03_run.bvh", DATA / "fbx" / "07_01_cmu.fbx"]
 
 
-def test_an_openjd_job_passes_the_check_and_runs_end_to_end(tmp_path: Path) -> None:
-    job = tmp_path / "job"
-    result = run_cli("farm", "openjd", *INPUTS, "-o", job, "--tasks", "2", "--no-cache", "--set", 'stages.export.formats=["bvh","glb"]')
+def _printed_command(stdout: str) -> list[str]:
+    (line,) = [line for line in stdout.splitlines() if line.startswith("run it here with: ")]
+    command = shlex.split(line.removeprefix("run it here with: "))
+    assert command[0] == "openjd"
+    return [str(OPENJD), *command[1:]]
+
+
+def test_an_openjd_bundle_with_results_outside_it_passes_the_check_and_runs_as_documented(tmp_path: Path) -> None:
+    takes = tmp_path / "my takes"
+    takes.mkdir()
+    for path in INPUTS:
+        (takes / path.name).write_bytes(path.read_bytes())
+    job, results = tmp_path / "job dir", tmp_path / "else where" / "res"
+    result = run_cli("farm", "openjd", takes, "-o", job, "--out", results, "--tasks", "2", "--no-cache",
+                     "--set", 'stages.export.formats=["bvh","glb"]', cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     template = job / "template.json"
     check = subprocess.run([str(OPENJD), "check", str(template)], capture_output=True, text=True, timeout=120)
     assert check.returncode == 0 and "passes validation checks" in check.stdout, check.stdout + check.stderr
-    # Every job parameter has a default: no -p needed. The last step brings in the first.
-    done = subprocess.run([str(OPENJD), "run", str(template), "--step", "Summary", "--run-dependencies"], capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    # Deadline Cloud's bundle layout: the values the user gave, beside the template.
+    values = {v["name"]: v["value"] for v in json.loads((job / "parameter_values.json").read_text())["parameterValues"]}
+    assert values["OutDir"] == str(results) and values["Input1"] == str(takes)
+    parameters = {p["name"]: p for p in json.loads(template.read_text())["parameterDefinitions"]}
+    assert parameters["OutDir"]["type"] == "PATH" and "default" not in parameters["OutDir"]  # outside the bundle: no default
+    assert parameters["Input1"]["type"] == "PATH" and parameters["Input1"]["dataFlow"] == "IN"
+    # Without the values OpenJD refuses to make the job; with the printed command it runs it all.
+    bare = subprocess.run([str(OPENJD), "run", str(template), "--step", "Summary", "--run-dependencies"], capture_output=True, text=True, timeout=120)
+    assert bare.returncode != 0 and "Values missing for required job parameters" in bare.stdout + bare.stderr
+    done = subprocess.run(_printed_command(result.stdout), capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert done.returncode == 0 and "Session ended successfully" in done.stdout, done.stdout[-2000:] + done.stderr[-2000:]
-    summary = json.loads((job / "out" / "summary.json").read_text())
+    summary = json.loads((results / "summary.json").read_text())
     assert summary["shards"] == 2 and summary["succeeded"] == 3 and summary["failed"] == 0
     for name in ("walk", "cmu_cgspeed_09_03_run", "07_01_cmu"):
-        assert (job / "out" / name / f"{name}.glb").is_file()
+        assert (results / name / f"{name}.glb").is_file()
+    assert not (job / "out").exists()
+
+
+def test_an_openjd_bundle_with_results_inside_it_runs_with_its_defaults(tmp_path: Path) -> None:
+    job = tmp_path / "job"
+    inside = job / "takes"
+    inside.mkdir(parents=True)
+    (inside / "walk.bvh").write_bytes(INPUTS[0].read_bytes())
+    result = run_cli("farm", "openjd", inside, "-o", job, "--tasks", "1", "--no-cache", "--set", 'pipeline.stages=["import","export"]')
+    assert result.returncode == 0, result.stderr
+    command = _printed_command(result.stdout)
+    assert "-p" not in command  # every path lies in the bundle: defaults relative to the template
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert json.loads((job / "out" / "summary.json").read_text())["succeeded"] == 1
 
 
 def test_deadline_job_files_run_as_a_frame_per_shard(tmp_path: Path) -> None:

@@ -25,6 +25,7 @@ PLUGIN = {
 
         [project.entry-points."mocap.stages"]
         mirror = "mocap_plugin_example:Mirror"
+        buggy = "mocap_plugin_example:Buggy"
 
         [project.entry-points."mocap.converters"]
         csv = "mocap_plugin_example:CSV"
@@ -59,6 +60,22 @@ PLUGIN = {
                 root[:, 0] *= config.scale
                 context.warn(f"mirrored with scale {config.scale}")
                 return {"source": motion.replace(root_translation_m=root)}
+
+
+        class Buggy(Stage):
+            '''A stage with a bug: it divides by zero.'''
+
+            name = "buggy"
+            version = "1"
+            consumes = ("source",)
+            produces = ("source",)
+
+            @dataclass(frozen=True, kw_only=True)
+            class Config:
+                pass
+
+            def run(self, inputs, config, context):
+                return {"source": inputs["source"].num_frames / 0}
 
 
         def write_csv(motion, path, options, warn):
@@ -133,6 +150,28 @@ def test_plugin_config_is_validated_like_built_ins(plugin_site: Path, tmp_path: 
                      "--set", "stages.mirror.scael=2", env={"PYTHONPATH": str(plugin_site)})
     assert result.returncode == 2
     assert "stages.mirror: unknown key 'scael'. Valid keys: ['scale']" in result.stderr
+
+
+def test_a_bug_in_a_stage_fails_the_clip_as_an_internal_error_with_exit_4(plugin_site: Path, tmp_path: Path) -> None:
+    result = run_cli("run", BVH_DIR / "cmu_cgspeed_09_03_run.bvh", BVH_DIR / "bvhtoolbox_walk01.bvh", "-o", tmp_path / "out", "--no-cache",
+                     "--set", 'pipeline.stages=["import","buggy","export"]', env={"PYTHONPATH": str(plugin_site)})
+    assert result.returncode == 4, result.stderr  # a bug: not worth a farm's retry, not the input's fault
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert {(f["stage"], f["kind"]) for f in summary["failures"]} == {("buggy", "internal")}
+    assert all(f["reason"] == "internal error: ZeroDivisionError: division by zero" for f in summary["failures"])
+    assert "Traceback" not in result.stderr
+
+
+def test_two_plugins_registering_one_stage_name_is_an_error_naming_both(tmp_path: Path) -> None:
+    site = tmp_path / "site"
+    info = site / "shadowing_plugin-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: shadowing-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[mocap.stages]\nmap = shadowing_plugin:Map\n")
+    result = run_cli("plugins", env={"PYTHONPATH": str(site)})
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert "two plug-ins register the stage 'map'" in result.stderr
+    assert "shadowing-plugin" in result.stderr and "mocap-pipeline" in result.stderr
 
 
 def test_broken_plugin_is_reported_with_its_distribution(tmp_path: Path) -> None:
