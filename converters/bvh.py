@@ -31,7 +31,7 @@ from mocap.pipeline import rotations as rot
 from mocap.pipeline.boundary import Z_UP_TO_Y_UP, change_basis, detect_up_axis, resolve_units, unit_for_writing
 from mocap.pipeline.errors import InputError, MocapError
 from mocap.pipeline.formats import Format, ReadOptions, Warn, WriteOptions
-from mocap.pipeline.motion import Motion, SourceInfo
+from mocap.pipeline.motion import MAX_FRAME_TIME_S, MIN_FRAME_TIME_S, Motion, SourceInfo
 from mocap.pipeline.skeleton import Skeleton
 
 from . import _bvhscan_numpy
@@ -209,10 +209,10 @@ def _decode(data: bytes) -> str:
 def _frame_time(path: Path, token: str, line: int) -> Fraction:
     try:
         value = Fraction(token)
-    except (ValueError, ZeroDivisionError):
+    except (ValueError, ZeroDivisionError, OverflowError):
         raise InputError(path, f"Frame Time: expected a number of seconds, got {token[:40]!r}", line=line) from None
-    if not 0 < value < 3600:
-        raise InputError(path, f"Frame Time: expected a positive number of seconds, got {token[:40]!r}", line=line)
+    if not MIN_FRAME_TIME_S <= value <= MAX_FRAME_TIME_S:
+        raise InputError(path, f"Frame Time: expected {float(MIN_FRAME_TIME_S):g} to {float(MAX_FRAME_TIME_S):g} seconds, got {token[:40]!r}", line=line)
     return value
 
 
@@ -237,7 +237,7 @@ def read_bvh(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
 def _read_data(path: Path, data: bytes | mmap.mmap, options: ReadOptions, warn: Warn) -> list[Motion]:
     data = _check_bytes(path, data)
     match = _MOTION_RE.search(data)
-    nodes = _Header(path, _decode(data[: match.start()] if match else data)).parse()
+    nodes = _Header(path, _decode(bytes(data[: match.start()] if match else data))).parse()
     if match is None:
         raise InputError(path, "no MOTION section after the hierarchy", line=bytes(data).count(b"\n") + 1)
     line = data[: match.start()].count(b"\n") + 2  # the line after MOTION

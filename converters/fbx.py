@@ -31,7 +31,7 @@ import numpy as np
 
 from mocap.pipeline.errors import ConfigError, InputError
 from mocap.pipeline.formats import Format, ReadOptions, Warn
-from mocap.pipeline.motion import Motion
+from mocap.pipeline.motion import MAX_FRAME_TIME_S, MAX_FRAMES, MIN_FRAME_TIME_S, Motion
 
 from .fbx_mesh import read_skinned_mesh
 from .fbx_mesh import ufbx_matrix as _matrix
@@ -132,10 +132,16 @@ def _extract(fbx: FbxScene, path: Path) -> dict[str, Any]:
     top = parent_of[evaluated[0]]
     base = _matrix(nodes[top].node_to_world) if top >= 0 else np.eye(4)
     fps = float(scene.settings.frames_per_second) or 30.0
+    if not 1.0 / float(MAX_FRAME_TIME_S) <= fps <= 1.0 / float(MIN_FRAME_TIME_S):
+        raise InputError(path, f"GlobalSettings: frame rate {fps:g} fps; expected {1 / float(MAX_FRAME_TIME_S):g} to {1 / float(MIN_FRAME_TIME_S):g}")
     takes = []
     for stack in fbx.items(scene.anim_stacks):
         begin, end = float(stack.time_begin), float(stack.time_end)
-        frames = max(1, int(round((end - begin) * fps)) + 1)
+        span = (end - begin) * fps
+        if not -1.0 < span < MAX_FRAMES:  # NaN fails too
+            raise InputError(path, f"take {str(stack.name)!r} runs from {begin:g} to {end:g} s: {span:.3g} frames at {fps:g} fps; "
+                                   f"expected 0 to {MAX_FRAMES}")
+        frames = max(1, int(round(span)) + 1)
         anim = stack.anim
         joint_slice = slice(len(ancestors), len(ancestors) + len(joints))
         world = baked_world(fbx, anim, [nodes[k] for k in evaluated], up, base, begin + np.arange(frames) / fps, fps, joint_slice)
@@ -182,7 +188,7 @@ def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
         )
     except ufbx.UfbxError as exc:
         raise InputError(path, f"not a readable FBX file ({type(exc).__name__.removesuffix('Error')}: {exc})") from None
-    with fbx:
+    with fbx, np.errstate(all="ignore"):  # a file's NaN keys are refused once sampled, without a warning per operation
         data = _extract(fbx, path)
         motions = motions_from_world(path, SampledScene(**data), "fbx", options, warn)
         mesh = read_skinned_mesh(fbx, path, motions[0].skeleton.names, warn) if options.mesh else None

@@ -34,6 +34,10 @@ def read_skinned_mesh(fbx: FbxScene, path: Path, joint_names: tuple[str, ...], w
 
 
 def _mesh(path: Path, a: dict[str, np.ndarray], joint_names: tuple[str, ...], warn: Warn) -> SkinnedMesh | None:
+    for key in ("geometry_to_world", "vertices", "normals", "uvs", "cluster_weights", "cluster_geometry_to_bone"):
+        if not np.isfinite(a[key]).all():
+            warn(f"{path.name}: mesh {str(a['name'][0])!r} has {key.replace('_', ' ')} that are not finite; read without the mesh")
+            return None
     to_world = a["geometry_to_world"]
     positions = a["vertices"] @ to_world[:3, :3].T + to_world[:3, 3]
     normal_matrix = np.linalg.inv(to_world[:3, :3]).T

@@ -18,136 +18,34 @@ glTF file's own folder; nothing else a file points at is opened.
 
 from __future__ import annotations
 
-import base64
-import json
-import struct
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.errors import InputError
 from mocap.pipeline.formats import Format, ReadOptions, Warn
-from mocap.pipeline.motion import Motion
+from mocap.pipeline.motion import MAX_FRAMES, Motion
 
+from .gltf_json import Doc, Value
 from .gltf_mesh import skinned_mesh
 from .world_pose import SampledScene, motions_from_world
 
 __all__ = ["GLTF", "read_gltf"]
 
-_COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
-_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-_NORMALISE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+_SAMPLED_PATHS = ("translation", "rotation", "scale")
 
 
-class _File:
-    """The JSON document and its buffers, with typed access to accessors."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
-        glb_bin = None
-        if data[:4] == b"glTF":
-            if len(data) < 20:
-                raise InputError(path, "truncated GLB: shorter than its 20-byte header")
-            version, length = struct.unpack_from("<II", data, 4)
-            if version != 2:
-                raise InputError(path, f"GLB version {version}; mocap reads glTF 2.0")
-            if length > len(data):
-                raise InputError(path, f"truncated GLB: the header says {length} bytes, the file has {len(data)}")
-            offset, chunks = 12, {}
-            while offset + 8 <= length:
-                size, kind = struct.unpack_from("<I4s", data, offset)
-                if offset + 8 + size > length:
-                    raise InputError(path, f"truncated GLB: a {kind!r} chunk runs past the end of the file")
-                chunks.setdefault(kind, data[offset + 8 : offset + 8 + size])
-                offset += 8 + size + (-size % 4)
-            if b"JSON" not in chunks:
-                raise InputError(path, "GLB without a JSON chunk")
-            text, glb_bin = chunks[b"JSON"], chunks.get(b"BIN\x00")
-        else:
-            text = data
-        try:
-            self.doc: dict[str, Any] = json.loads(text.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(path, f"not a glTF file: its JSON does not parse ({exc})") from None
-        if not isinstance(self.doc, dict) or str(self.doc.get("asset", {}).get("version", "")).split(".")[0] != "2":
-            raise InputError(path, "not a glTF 2.0 file (asset.version is not 2.x)")
-        self._glb_bin = glb_bin
-        self._buffers: dict[int, bytes] = {}
-
-    def buffer(self, index: int) -> bytes:
-        if index not in self._buffers:
-            entry = self.array("buffers")[index]
-            uri = entry.get("uri")
-            if uri is None:
-                if self._glb_bin is None:
-                    raise InputError(self.path, f"buffers[{index}] has no uri and the file has no GLB binary chunk")
-                blob = self._glb_bin
-            elif uri.startswith("data:"):
-                try:
-                    blob = base64.b64decode(uri.split(",", 1)[1])
-                except (IndexError, ValueError):
-                    raise InputError(self.path, f"buffers[{index}]: a data: URI that is not base64") from None
-            else:
-                folder = self.path.parent.resolve()
-                target = (folder / uri).resolve()
-                if folder not in target.parents:  # nothing outside the file's own folder is read
-                    raise InputError(self.path, f"buffers[{index}] points outside its folder ({uri!r}); refused")
-                try:
-                    blob = target.read_bytes()
-                except OSError as exc:
-                    raise InputError(self.path, f"buffers[{index}]: cannot read {uri!r}: {exc.strerror or exc}") from None
-            if len(blob) < int(entry.get("byteLength", 0)):
-                raise InputError(self.path, f"buffers[{index}] holds {len(blob)} bytes, declares {entry.get('byteLength')}")
-            self._buffers[index] = blob
-        return self._buffers[index]
-
-    def array(self, key: str) -> list[Any]:
-        """The document's top-level list ``key`` (``nodes``, ``skins``...), empty when absent."""
-        value = self.doc.get(key, [])
-        if not isinstance(value, list):
-            raise InputError(self.path, f"{key}: expected a list")
-        return value
-
-    def accessor(self, index: int) -> np.ndarray:
-        """Accessor ``index`` as float64 ``(count, width)``."""
-        where = f"accessors[{index}]"
-        try:
-            acc = self.array("accessors")[index]
-            kind = _COMPONENTS[acc["componentType"]]
-            width = _WIDTH[acc["type"]]
-            count = int(acc["count"])
-            view = self.array("bufferViews")[acc["bufferView"]]
-        except (IndexError, KeyError, TypeError) as exc:
-            raise InputError(self.path, f"{where}: malformed ({exc})") from None
-        item = np.dtype(kind).itemsize * width
-        stride = int(view.get("byteStride", 0)) or item
-        start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
-        blob = self.buffer(int(view["buffer"]))
-        end = start + stride * (count - 1) + item if count else start
-        if end > len(blob) or end > int(view.get("byteOffset", 0)) + int(view["byteLength"]) + (0 if stride == item else stride):
-            raise InputError(self.path, f"{where}: {count} items run past the end of its buffer view")
-        raw = np.ndarray((count, width), dtype=kind, buffer=blob, offset=start, strides=(stride, np.dtype(kind).itemsize))
-        values = raw.astype(np.float64)
-        if acc.get("normalized") and kind in _NORMALISE:
-            values = np.maximum(values / _NORMALISE[kind], -1.0)
-        if not np.all(np.isfinite(values)):
-            raise InputError(self.path, f"{where}: holds NaN or infinite values")
-        return values
-
-
-def _local_matrix(node: dict[str, Any]) -> np.ndarray:
-    if "matrix" in node:
-        return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T  # column-major
+def _local_matrix(node: Value) -> np.ndarray:
+    if node.has("matrix"):
+        return node["matrix"].numbers(16).reshape(4, 4).T  # column-major
     out = np.eye(4)
-    x, y, z, w = node.get("rotation", [0.0, 0.0, 0.0, 1.0])
-    out[:3, :3] = rot.to_matrix(rot.normalize(np.array([w, x, y, z]))) * np.array(node.get("scale", [1.0, 1.0, 1.0]))
-    out[:3, 3] = node.get("translation", [0.0, 0.0, 0.0])
+    x, y, z, w = node["rotation"].numbers(4) if node.has("rotation") else (0.0, 0.0, 0.0, 1.0)
+    if not w * w + x * x + y * y + z * z > 1e-12:
+        raise node["rotation"].error("expected a unit quaternion, got a zero one")
+    scale = node["scale"].numbers(3) if node.has("scale") else np.ones(3)
+    out[:3, :3] = rot.to_matrix(rot.normalize(np.array([w, x, y, z]))) * scale
+    out[:3, 3] = node["translation"].numbers(3) if node.has("translation") else 0.0
     return out
 
 
@@ -165,14 +63,47 @@ def _sample(times: np.ndarray, keys: np.ndarray, values: np.ndarray, mode: str, 
     if is_rotation:  # normalised lerp on the shorter arc
         b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
         out = a * (1 - u) + b * u
-        return out / np.linalg.norm(out, axis=-1, keepdims=True)
+        return out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
     return a * (1 - u) + b * u
 
 
-def _animated_hierarchy(gl: _File, parent_of: dict[int, int]) -> list[int]:
+def _parents(doc: Doc) -> dict[int, int]:
+    """Each node's parent: a node listed as the child of two nodes, or that is its own ancestor, is
+    an error (a glTF scene is a forest)."""
+    parent_of: dict[int, int] = {}
+    for i, node in enumerate(doc.table("nodes")):
+        children = node.get("children")
+        for child in [] if children is None else children.items():
+            c = child.index("nodes")
+            if c in parent_of or c == i:
+                raise child.error(f"node {c} has two parents" if c in parent_of else f"node {c} is its own child")
+            parent_of[c] = i
+    for start in parent_of:
+        seen, up = {start}, parent_of.get(start)
+        while up is not None:
+            if up in seen:
+                raise InputError(doc.path, f"nodes[{start}] is its own ancestor (the children lists form a cycle)")
+            seen.add(up)
+            up = parent_of.get(up)
+    return parent_of
+
+
+def _channels(anim: Value) -> list[tuple[Value, int, str]]:
+    """An animation's channels with their target node and path."""
+    channels = anim.get("channels")
+    out = []
+    for channel in [] if channels is None else channels.items():
+        target = channel["target"]
+        if not target.has("node"):
+            continue  # an extension's target (KHR_animation_pointer): nothing of the skeleton
+        out.append((channel, target["node"].index("nodes"), target["path"].text()))
+    return out
+
+
+def _animated_hierarchy(doc: Doc, parent_of: dict[int, int]) -> list[int]:
     """The nodes animation channels move, with every node between them and their common ancestor,
     in file order; empty when nothing is animated."""
-    targets = {int(c["target"]["node"]) for a in gl.array("animations") for c in a.get("channels", []) if "node" in c.get("target", {})}
+    targets = {node for anim in doc.table("animations") for _, node, _ in _channels(anim)}
     if not targets:
         return []
     chains = []
@@ -190,17 +121,33 @@ def _animated_hierarchy(gl: _File, parent_of: dict[int, int]) -> list[int]:
     return sorted(keep)
 
 
+def _frames(anim: Value, begin: float, end: float, fps: float) -> int:
+    frames = (end - begin) * fps
+    if not frames < MAX_FRAMES:
+        raise anim.error(f"its keys run from {begin:g} to {end:g} s: {frames:.3g} frames at {fps:g} fps, over the {MAX_FRAMES} mocap reads")
+    return max(1, int(round(frames)) + 1)
+
+
 def read_gltf(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lambda _: None) -> list[Motion]:
     """Read a glTF 2.0 file into one clip per animation, in meters, +Y up."""
     path = Path(path)
-    gl = _File(path)
-    nodes = gl.array("nodes")
-    skins = gl.array("skins")
-    parent_of = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
-    if skins and skins[0].get("joints"):
-        joint_nodes = [int(j) for j in skins[0]["joints"]]
+    doc = Doc(path)
+    with np.errstate(all="ignore"):  # absurd values make inf or NaN, refused once sampled, without a warning per operation
+        return _read(doc, options, warn)
+
+
+def _read(doc: Doc, options: ReadOptions, warn: Warn) -> list[Motion]:
+    path = doc.path
+    nodes = doc.table("nodes")
+    skins = doc.table("skins")
+    parent_of = _parents(doc)
+    joints_value = skins[0].get("joints") if skins else None
+    if joints_value is not None and joints_value.items():
+        joint_nodes = [j.index("nodes") for j in joints_value.items()]
+        if len(set(joint_nodes)) != len(joint_nodes):
+            raise joints_value.error("lists a node twice")
     else:  # no skin: the animated nodes and the nodes between them make the skeleton
-        joint_nodes = _animated_hierarchy(gl, parent_of)
+        joint_nodes = _animated_hierarchy(doc, parent_of)
         if not joint_nodes:
             raise InputError(path, "has no skin and no animated nodes; mocap reads skeletal animation")
     joint_set = set(joint_nodes)
@@ -249,42 +196,71 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lam
     rest = world_of(static)
     takes = []
     rate = float(options.fps or 0.0)
-    for a, anim in enumerate(gl.array("animations")):
-        samplers = anim.get("samplers", [])
-        channels = [c for c in anim.get("channels", []) if c.get("target", {}).get("node") in chain_index]
-        inputs = [gl.accessor(int(samplers[c["sampler"]]["input"]))[:, 0] for c in channels]
-        if not inputs:
+    for a, anim in enumerate(doc.table("animations")):
+        samplers = anim.get("samplers")
+        sampler_list = [] if samplers is None else samplers.items()
+        channels = []
+        for channel, node, prop in _channels(anim):
+            if node not in chain_index or prop not in _SAMPLED_PATHS or nodes[node].has("matrix"):
+                continue
+            s = channel["sampler"].integer()
+            if s >= len(sampler_list):
+                raise channel["sampler"].error(f"expected an index into {anim.where}.samplers (0 to {len(sampler_list) - 1}), got {s}")
+            sampler = sampler_list[s]
+            keys = doc.accessor(sampler["input"])[:, 0]
+            if len(keys) == 0 or np.any(np.diff(keys) < 0):
+                raise sampler["input"].error("expected key times that rise (or stay), got none" if len(keys) == 0 else "expected key times that rise (or stay)")
+            mode = sampler["interpolation"].choice("LINEAR", "STEP", "CUBICSPLINE") if sampler.has("interpolation") else "LINEAR"
+            values = doc.accessor(sampler["output"])
+            width = 4 if prop == "rotation" else 3
+            expected = len(keys) * (3 if mode == "CUBICSPLINE" else 1)
+            if values.shape != (expected, width):
+                raise sampler["output"].error(f"expected {expected} values of {width} for {len(keys)} {mode} keys of {prop}, got {values.shape[0]} of {values.shape[1]}")
+            channels.append((node, prop, keys, values, mode))
+        if not channels:
             continue
-        begin = min(float(k[0]) for k in inputs)
-        end = max(float(k[-1]) for k in inputs)
+        begin = min(float(k[0]) for _, _, k, _, _ in channels)
+        end = max(float(k[-1]) for _, _, k, _, _ in channels)
         if rate <= 0:  # the keys' own rate (the median spacing of the densest channel), at least 24 fps
-            spacing = min(float(np.median(np.diff(k))) for k in inputs if len(k) > 1) if any(len(k) > 1 for k in inputs) else 1.0 / 30.0
-            fps = float(np.clip(round(1.0 / spacing), 24, 240))
+            spacings = [float(np.median(np.diff(k))) for _, _, k, _, _ in channels if len(k) > 1]
+            spacing = min(spacings) if spacings else 1.0 / 30.0
+            fps = float(np.clip(round(1.0 / spacing), 24, 240)) if spacing > 0 else 240.0
         else:
             fps = rate
-        frames = max(1, int(round((end - begin) * fps)) + 1)
+        frames = _frames(anim, begin, end, fps)
         times = begin + np.arange(frames) / fps
-        trs = {n: {"translation": np.tile(nodes[n].get("translation", [0.0, 0.0, 0.0]), (frames, 1)),
-                   "rotation": np.tile(nodes[n].get("rotation", [0.0, 0.0, 0.0, 1.0]), (frames, 1)),
-                   "scale": np.tile(nodes[n].get("scale", [1.0, 1.0, 1.0]), (frames, 1))} for n in chain if "matrix" not in nodes[n]}
-        for channel, keys in zip(channels, inputs):
-            node, prop = channel["target"]["node"], channel["target"].get("path")
-            if prop not in ("translation", "rotation", "scale") or node not in trs:
+        trs = {}
+        for n in chain:
+            if nodes[n].has("matrix"):
                 continue
-            sampler = samplers[channel["sampler"]]
-            values = gl.accessor(int(sampler["output"]))
-            trs[node][prop] = _sample(times, keys, values, sampler.get("interpolation", "LINEAR"), prop == "rotation")
+            local = _local_matrix(nodes[n])
+            node = nodes[n]
+            trs[n] = {
+                "translation": np.tile(local[:3, 3], (frames, 1)),
+                "rotation": np.tile(node["rotation"].numbers(4) if node.has("rotation") else [0.0, 0.0, 0.0, 1.0], (frames, 1)),
+                "scale": np.tile(node["scale"].numbers(3) if node.has("scale") else [1.0, 1.0, 1.0], (frames, 1)),
+            }
+        for node, prop, keys, values, mode in channels:
+            trs[node][prop] = _sample(times, keys, values, mode, prop == "rotation")
         local = np.repeat(static[None], frames, axis=0)
         for n, parts in trs.items():
             x, y, z, w = parts["rotation"].T
-            m = rot.to_matrix(rot.normalize(np.stack((w, x, y, z), axis=-1))) * parts["scale"][:, None, :]
+            q = np.stack((w, x, y, z), axis=-1)
+            norms = np.linalg.norm(q, axis=-1)
+            if not np.all(norms > 1e-12):
+                raise anim.error(f"rotates nodes[{n}] by a zero quaternion at {float(times[int(np.argmin(norms))]):g} s")
+            m = rot.to_matrix(q / norms[:, None]) * parts["scale"][:, None, :]
             local[:, chain_index[n], :3, :3] = m
             local[:, chain_index[n], :3, 3] = parts["translation"]
-        takes.append((str(anim.get("name") or f"animation{a}"), world_of(local), fps))
+        name = anim.get("name")
+        takes.append((name.text() if name is not None and isinstance(name.raw, str) and name.raw else f"animation{a}", world_of(local), fps))
     if not takes:
         raise InputError(path, "has a skeleton but no animation of it; nothing to read as motion")
     fps = takes[0][2]
-    names = [str(nodes[n].get("name") or f"joint{n}") for n in order]
+    names = []
+    for n in order:
+        name = nodes[n].get("name")
+        names.append(name.raw if name is not None and isinstance(name.raw, str) and name.raw else f"joint{n}")
     data = SampledScene(
         names=names,
         parents=parents,
@@ -299,7 +275,7 @@ def read_gltf(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lam
     )
     motions = motions_from_world(path, data, "gltf", options, warn)
     if options.mesh:
-        mesh = skinned_mesh(gl, {n: motions[0].skeleton.names[i] for i, n in enumerate(order)})
+        mesh = skinned_mesh(doc, {n: motions[0].skeleton.names[i] for i, n in enumerate(order)})
         if mesh is not None:
             factor = motions[0].source.meters_per_unit
             mesh = mesh if factor == 1.0 else mesh.scaled(factor)

@@ -5,82 +5,97 @@ first texture coordinates, four joint influences), one material per primitive wi
 colour image (from the GLB, a ``data:`` URI, or a file inside the model's own folder; nothing
 else is opened). glTF skins a vertex with its joints' global transforms times their inverse bind
 matrices and ignores the mesh node's own transform, so the positions as stored are the bind pose
-in the scene's world, and a joint's bind pose is the inverse of its inverse bind matrix.
+in the scene's world, and a joint's bind pose is the inverse of its inverse bind matrix. Every
+value is read through :mod:`.gltf_json`, so a malformed one is refused with its place.
 """
 
 from __future__ import annotations
 
-import base64
-from typing import Any
-
 import numpy as np
 
-from mocap.pipeline.errors import InputError
 from mocap.pipeline.mesh import SkinnedMesh
+
+from .gltf_json import Doc, Value
 
 __all__ = ["skinned_mesh"]
 
 _TRIANGLES = 4
+_INFLUENCES = 4
 
 
-def _image(gl: Any, index: int) -> tuple[bytes, str]:
-    entry = gl.array("images")[index]
-    where = f"images[{index}]"
-    if "bufferView" in entry:
-        view = gl.array("bufferViews")[int(entry["bufferView"])]
-        blob = gl.buffer(int(view["buffer"]))
-        start = int(view.get("byteOffset", 0))
-        return blob[start : start + int(view["byteLength"])], str(entry.get("mimeType", "image/png"))
-    uri = str(entry.get("uri", ""))
-    if uri.startswith("data:"):
-        head, _, payload = uri.partition(",")
-        try:
-            return base64.b64decode(payload), head[5:].split(";")[0] or "image/png"
-        except ValueError:
-            raise InputError(gl.path, f"{where}: a data: URI that is not base64") from None
-    folder = gl.path.parent.resolve()
-    target = (folder / uri).resolve()
-    if folder not in target.parents:
-        raise InputError(gl.path, f"{where} points outside its folder ({uri!r}); refused")
-    try:
-        data = target.read_bytes()
-    except OSError as exc:
-        raise InputError(gl.path, f"{where}: cannot read {uri!r}: {exc.strerror or exc}") from None
-    return data, "image/jpeg" if target.suffix.lower() in (".jpg", ".jpeg") else "image/png"
+def _image(doc: Doc, ref: Value) -> tuple[bytes, str]:
+    entry = doc.entry("images", ref.index("images"))
+    mime = entry["mimeType"].text() if entry.has("mimeType") else ""
+    if entry.has("bufferView"):
+        return doc.view_bytes(entry["bufferView"].index("bufferViews")), mime or "image/png"
+    uri = entry["uri"]
+    data = doc._uri(uri)
+    text = uri.text()
+    if text.startswith("data:"):
+        return data, text[5:].split(",")[0].split(";")[0] or "image/png"
+    return data, "image/jpeg" if text.lower().endswith((".jpg", ".jpeg")) else "image/png"
 
 
-def skinned_mesh(gl: Any, joint_names: dict[int, str]) -> SkinnedMesh | None:
+def _attribute(doc: Doc, attributes: Value, name: str, count: int, width: int, default: np.ndarray) -> np.ndarray | None:
+    if not attributes.has(name):
+        return None
+    values = doc.accessor(attributes[name])
+    if values.shape != (count, width):
+        raise attributes[name].error(f"{name} holds {values.shape[0]} items of {values.shape[1]}, expected {count} of {width}")
+    return values
+
+
+def skinned_mesh(doc: Doc, joint_names: dict[int, str]) -> SkinnedMesh | None:
     """The mesh skinned with ``skins[0]``, or ``None``; ``joint_names`` maps joint nodes to names."""
-    nodes = gl.array("nodes")
-    found = next((n for n in nodes if n.get("skin") == 0 and "mesh" in n), None)
+    found = next((n for n in doc.table("nodes") if n.has("mesh") and n.has("skin") and n["skin"].raw == 0), None)
     if found is None:
         return None
-    skin = gl.array("skins")[0]
-    skin_nodes = [int(j) for j in skin["joints"]]
-    inverse_bind = gl.accessor(int(skin["inverseBindMatrices"])).reshape(-1, 4, 4).transpose(0, 2, 1) if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin_nodes), 1, 1))
-    mesh = gl.array("meshes")[int(found["mesh"])]
+    skin = doc.entry("skins", 0)
+    skin_nodes = [j.index("nodes") for j in skin["joints"].items()]
+    if skin.has("inverseBindMatrices"):
+        inverse_bind = doc.accessor(skin["inverseBindMatrices"])
+        if inverse_bind.shape != (len(skin_nodes), 16):
+            raise skin["inverseBindMatrices"].error(f"expected {len(skin_nodes)} 4x4 matrices, one per joint, got {inverse_bind.shape[0]} of {inverse_bind.shape[1]}")
+        inverse_bind = inverse_bind.reshape(-1, 4, 4).transpose(0, 2, 1)
+    else:
+        inverse_bind = np.tile(np.eye(4), (len(skin_nodes), 1, 1))
+    mesh_ref = found["mesh"]
+    mesh = doc.entry("meshes", mesh_ref.index("meshes"))
     positions, normals, uvs, joints, weights, corners, face_material = [], [], [], [], [], [], []
     materials: list[int] = []
     has_normals = has_uvs = True
-    for primitive in mesh.get("primitives", []):
-        if primitive.get("mode", _TRIANGLES) != _TRIANGLES or "POSITION" not in primitive.get("attributes", {}):
+    primitives = mesh.get("primitives")
+    for primitive in [] if primitives is None else primitives.items():
+        mode = primitive["mode"].integer() if primitive.has("mode") else _TRIANGLES
+        attributes = primitive.get("attributes")
+        if mode != _TRIANGLES or attributes is None or not attributes.has("POSITION"):
             continue
-        attributes = primitive["attributes"]
-        p = gl.accessor(int(attributes["POSITION"]))
+        p = doc.accessor(attributes["POSITION"])
+        if p.shape[1] != 3:
+            raise attributes["POSITION"].error(f"expected positions of 3 numbers, got {p.shape[1]}")
         count = len(p)
         offset = sum(len(x) for x in positions)
         positions.append(p)
-        has_normals &= "NORMAL" in attributes
-        has_uvs &= "TEXCOORD_0" in attributes
-        normals.append(gl.accessor(int(attributes["NORMAL"])) if "NORMAL" in attributes else np.zeros((count, 3)))
-        uvs.append(gl.accessor(int(attributes["TEXCOORD_0"])) if "TEXCOORD_0" in attributes else np.zeros((count, 2)))
-        joints.append(gl.accessor(int(attributes["JOINTS_0"])).astype(np.int64) if "JOINTS_0" in attributes else np.zeros((count, 4), dtype=np.int64))
-        weights.append(gl.accessor(int(attributes["WEIGHTS_0"])) if "WEIGHTS_0" in attributes else np.tile([1.0, 0, 0, 0], (count, 1)))
-        index = gl.accessor(int(primitive["indices"]))[:, 0].astype(np.int64) if "indices" in primitive else np.arange(count)
-        if index.size and (index.min() < 0 or index.max() >= count):
-            raise InputError(gl.path, f"meshes[{found['mesh']}]: an index points past the primitive's {count} vertices")
+        normal = _attribute(doc, attributes, "NORMAL", count, 3, np.zeros((count, 3)))
+        uv = _attribute(doc, attributes, "TEXCOORD_0", count, 2, np.zeros((count, 2)))
+        joint = _attribute(doc, attributes, "JOINTS_0", count, _INFLUENCES, np.zeros((count, 4)))
+        weight = _attribute(doc, attributes, "WEIGHTS_0", count, _INFLUENCES, np.zeros((count, 4)))
+        has_normals &= normal is not None
+        has_uvs &= uv is not None
+        normals.append(np.zeros((count, 3)) if normal is None else normal)
+        uvs.append(np.zeros((count, 2)) if uv is None else uv)
+        joints.append(np.zeros((count, 4), dtype=np.int64) if joint is None else joint.astype(np.int64))
+        weights.append(np.tile([1.0, 0, 0, 0], (count, 1)) if weight is None else weight)
+        if primitive.has("indices"):
+            index = doc.accessor(primitive["indices"])[:, 0].astype(np.int64)
+            if index.size and (index.min() < 0 or index.max() >= count):
+                raise primitive["indices"].error(f"an index points past the primitive's {count} vertices")
+        else:
+            index = np.arange(count)
+        if len(index) % 3:
+            raise primitive.error(f"{len(index)} corners do not make whole triangles")
         corners.append(index + offset)
-        material = int(primitive.get("material", -1))
+        material = primitive["material"].index("materials") if primitive.has("material") else -1
         if material not in materials:
             materials.append(material)
         face_material.append(np.full(len(index) // 3, materials.index(material)))
@@ -89,39 +104,51 @@ def skinned_mesh(gl: Any, joint_names: dict[int, str]) -> SkinnedMesh | None:
     position = np.concatenate(positions)
     corner = np.concatenate(corners)
     influence_joint, influence_weight = np.concatenate(joints), np.concatenate(weights)
-    if influence_joint.size and influence_joint.max() >= len(skin_nodes):
-        raise InputError(gl.path, f"meshes[{found['mesh']}]: JOINTS_0 names joint {int(influence_joint.max())} of a {len(skin_nodes)}-joint skin")
+    if influence_joint.size and (influence_joint.max() >= len(skin_nodes) or influence_joint.min() < 0):
+        raise mesh.error(f"JOINTS_0 names joint {int(influence_joint.max())} of a {len(skin_nodes)}-joint skin")
     vertex = np.repeat(np.arange(len(position)), 4)
     slot, value = influence_joint.reshape(-1), influence_weight.reshape(-1)
     keep = value > 0
     used = sorted(set(slot[keep].tolist()))
+    unknown = [skin_nodes[s] for s in used if skin_nodes[s] not in joint_names]
+    if unknown:
+        raise skin["joints"].error(f"nodes {unknown[:5]} weigh vertices but are not joints of the skeleton")
     skin_joints = [joint_names[skin_nodes[s]] for s in used]
     renumber = {s: i for i, s in enumerate(used)}
-    bind = np.linalg.inv(inverse_bind[used])
-    bind[:, :3, :3] /= np.linalg.norm(bind[:, :3, :3], axis=1, keepdims=True)  # joints are rigid
-    gltf_materials = gl.array("materials")
+    try:
+        bind = np.linalg.inv(inverse_bind[used])
+    except np.linalg.LinAlgError:
+        raise skin["inverseBindMatrices"].error("holds a matrix that cannot be inverted") from None
+    lengths = np.linalg.norm(bind[:, :3, :3], axis=1, keepdims=True)
+    if not np.all(lengths > 1e-12) or not np.all(np.isfinite(bind)):
+        raise skin.error("inverseBindMatrices: a joint's bind matrix has no size")
+    bind[:, :3, :3] /= lengths  # joints are rigid
+    gltf_materials = doc.table("materials")
     images: list[bytes] = []
     image_types: list[str] = []
     material_images: list[int] = []
     names: list[str] = []
     for m in materials:
-        entry = gltf_materials[m] if 0 <= m < len(gltf_materials) else {}
-        names.append(str(entry.get("name") or (f"material{m}" if m >= 0 else "default")))
-        texture = entry.get("pbrMetallicRoughness", {}).get("baseColorTexture")
+        entry = gltf_materials[m] if m >= 0 else None
+        name = entry.get("name") if entry is not None else None
+        names.append(name.raw if name is not None and isinstance(name.raw, str) and name.raw else (f"material{m}" if m >= 0 else "default"))
+        pbr = entry.get("pbrMetallicRoughness") if entry is not None else None
+        texture = pbr.get("baseColorTexture") if pbr is not None else None
         if texture is None:
             material_images.append(-1)
             continue
-        source = gl.array("textures")[int(texture["index"])].get("source")
+        source = doc.entry("textures", texture["index"].index("textures")).get("source")
         if source is None:
             material_images.append(-1)
             continue
-        data, kind = _image(gl, int(source))
+        data, kind = _image(doc, source)
         images.append(data)
         image_types.append(kind)
         material_images.append(len(images) - 1)
     uv = np.concatenate(uvs)
+    name = found.get("name") or mesh.get("name")
     return SkinnedMesh(
-        name=str(found.get("name") or mesh.get("name") or "mesh"),
+        name=name.raw if name is not None and isinstance(name.raw, str) and name.raw else "mesh",
         positions_m=position,
         face_sizes=np.full(len(corner) // 3, 3),
         corner_vertices=corner,

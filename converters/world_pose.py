@@ -103,8 +103,26 @@ def _locals(parents: list[int], pos: np.ndarray, quat: np.ndarray) -> tuple[np.n
     return local_t, local_q
 
 
+def _check_finite(path: Path, names: list[str], what: str, values: np.ndarray, joints: np.ndarray | slice) -> None:
+    """An InputError naming the first joint whose sampled transform is not finite (NaN, infinite)."""
+    bad = ~np.isfinite(values[..., joints, :, :]).all(axis=(-2, -1))
+    if bad.any():
+        where = np.argwhere(bad)[0]
+        joint = names[int(where[-1])] if len(names) > int(where[-1]) else f"node {int(where[-1])}"
+        frame = f" at frame {int(where[0])}" if bad.ndim > 1 else ""
+        raise InputError(path, f"{what}: joint {joint!r} has a transform that is not finite{frame}")
+
+
 def motions_from_world(path: Path, data: SampledScene, format_name: str, options: ReadOptions, warn: Warn) -> list[Motion]:
     """One Motion per take of ``data``."""
+    _check_finite(path, data.names, "rest pose", data.rest, data.joint_slice)
+    for take, world in data.takes:
+        if isinstance(world, JointLocals):
+            for part in (world.root_position, world.root_rotation, world.translations, world.rotations):
+                if not np.isfinite(part).all():
+                    raise InputError(path, f"take {take!r}: a joint's animation is not finite (NaN or infinite keys)")
+        else:
+            _check_finite(path, data.names, f"take {take!r}", world, data.joint_slice)
     parents = data.parents
     names = _unique(data.names)
     joints, site_slice = data.joint_slice, data.site_slice

@@ -13,11 +13,19 @@ import numpy as np
 from .errors import MotionError
 from .mesh import SkinnedMesh
 from .rotations import FloatArray
-from .skeleton import Skeleton, frozen_array
+from .skeleton import MAX_EXTENT_M, Skeleton, frozen_array
 
-__all__ = ["Motion", "SourceInfo", "as_frame_time"]
+__all__ = ["Motion", "SourceInfo", "as_frame_time", "MIN_FRAME_TIME_S", "MAX_FRAME_TIME_S", "MAX_FRAMES"]
 
 _UNIT_TOLERANCE = 1e-3
+
+#: The shortest frame time a motion may have (100,000 frames per second: beyond any capture system).
+MIN_FRAME_TIME_S = Fraction(1, 100_000)
+#: The longest (one frame an hour).
+MAX_FRAME_TIME_S = Fraction(3600)
+#: The most frames a reader makes of one take (over five hours at 60 fps), so that a file that
+#: claims a longer take is refused before its arrays are allocated.
+MAX_FRAMES = 1_200_000
 
 
 def as_frame_time(value: Fraction | float | int | str) -> Fraction:
@@ -35,8 +43,8 @@ def as_frame_time(value: Fraction | float | int | str) -> Fraction:
             result = Fraction(value)
     except (ValueError, ZeroDivisionError, TypeError):
         raise MotionError(f"frame time: expected a positive number of seconds, got {value!r}") from None
-    if not result > 0:
-        raise MotionError(f"frame time: expected a positive number of seconds, got {value!r}")
+    if not MIN_FRAME_TIME_S <= result <= MAX_FRAME_TIME_S:
+        raise MotionError(f"frame time: expected {float(MIN_FRAME_TIME_S):g} to {float(MAX_FRAME_TIME_S):g} seconds, got {str(value)[:40]}")
     return result
 
 
@@ -173,11 +181,12 @@ class Motion:
         object.__setattr__(self, "local_translations_m", translations)
 
     def _check_finite(self, array: FloatArray, what: str, *, names: tuple[str, ...]) -> None:
-        finite = np.isfinite(array)
-        if not finite.all():
-            f, j = (int(x) for x in np.argwhere(~finite.all(axis=-1))[0])
+        """Finite, and for lengths within :data:`MAX_EXTENT_M` (quaternions are checked for unit norm)."""
+        usable = np.abs(array) <= MAX_EXTENT_M  # NaN fails too
+        if not usable.all():
+            f, j = (int(x) for x in np.argwhere(~usable.all(axis=-1))[0])
             raise MotionError(
-                f"motion {self.name!r}: joint {names[j]!r} frame {f}: {what} is not finite {array[f, j].tolist()}"
+                f"motion {self.name!r}: joint {names[j]!r} frame {f}: {what} is not finite or over {MAX_EXTENT_M:g} m {array[f, j].tolist()}"
             )
 
     def frames(self, start: int = 0, stop: int | None = None) -> "Motion":

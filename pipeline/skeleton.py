@@ -10,7 +10,11 @@ import numpy as np
 from .errors import MotionError
 from .rotations import FloatArray
 
-__all__ = ["Skeleton", "frozen_array"]
+#: The largest length a skeleton or motion may hold, in meters (a thousand kilometres): past it a
+#: number is a broken file's, and arithmetic on it overflows.
+MAX_EXTENT_M = 1e6
+
+__all__ = ["Skeleton", "frozen_array", "MAX_EXTENT_M"]
 
 
 def _immutable(value: object) -> bool:
@@ -93,9 +97,9 @@ class Skeleton:
                     f"listed before it (0..{i - 1})"
                 )
         offsets = frozen_array(self.offsets_m, (count, 3), "skeleton offsets_m")
-        if not np.all(np.isfinite(offsets)):
-            bad = int(np.argwhere(~np.isfinite(offsets))[0, 0])
-            raise MotionError(f"skeleton: joint {names[bad]!r} has a non-finite offset {offsets[bad].tolist()}")
+        if not np.all(np.abs(offsets) <= MAX_EXTENT_M):  # NaN fails too
+            bad = int(np.argwhere(~(np.abs(offsets) <= MAX_EXTENT_M))[0, 0])
+            raise MotionError(f"skeleton: joint {names[bad]!r} has an offset {offsets[bad].tolist()} m; expected finite lengths under {MAX_EXTENT_M:g} m")
         if self.rest_rotations_quat_wxyz is None:
             rest = np.zeros((count, 4))
             rest[:, 0] = 1.0
@@ -117,8 +121,8 @@ class Skeleton:
             (len(site_parents), 3),
             "skeleton end_site_offsets_m",
         )
-        if not np.all(np.isfinite(sites)):
-            raise MotionError("skeleton: an end site has a non-finite offset")
+        if not np.all(np.abs(sites) <= MAX_EXTENT_M):
+            raise MotionError(f"skeleton: an end site has an offset that is not finite or over {MAX_EXTENT_M:g} m")
         object.__setattr__(self, "names", names)
         object.__setattr__(self, "parents", parents)
         object.__setattr__(self, "offsets_m", offsets)

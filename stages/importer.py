@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from mocap.pipeline.artifacts import Clips
-from mocap.pipeline.errors import ConfigError
+from mocap.pipeline.errors import ConfigError, InputError, MotionError
 from mocap.pipeline.formats import ReadOptions
 from mocap.pipeline.registry import format_for_path, reader_for
 from mocap.pipeline.stage import Stage, StageContext
@@ -56,4 +56,10 @@ class ImportStage(Stage):
         path = inputs["file"].path
         read = reader_for(path)
         options = ReadOptions(units=config.units, up_axis=config.up_axis, fps=config.fps or None, mesh=config.mesh)
-        return {"clips": Clips(tuple(read(path, options, context.warn)))}
+        try:
+            clips = read(path, options, context.warn)
+        except MotionError as exc:  # what the reader made of the file is not a valid motion: the file's fault
+            raise InputError(path, str(exc)) from None
+        if not clips:
+            raise InputError(path, "holds no clip")
+        return {"clips": Clips(tuple(clips))}

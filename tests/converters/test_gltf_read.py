@@ -96,7 +96,7 @@ def test_a_buffer_outside_the_files_folder_is_never_read(tmp_path: Path) -> None
     inner.mkdir()
     doc = json.loads((GLTF_DIR / "CesiumMan_gltf" / "CesiumMan.gltf").read_text())
     doc["buffers"] = [{"uri": "../secret.bin", "byteLength": 64}]
-    with pytest.raises(InputError, match=r"buffers\[0\] points outside its folder \('\.\./secret\.bin'\); refused"):
+    with pytest.raises(InputError, match=r"buffers\[0\].uri: points outside its folder \('\.\./secret\.bin'\); refused"):
         read_gltf(_gltf(inner, doc))
 
 
@@ -152,7 +152,7 @@ def test_an_image_outside_the_files_folder_is_never_read(tmp_path: Path) -> None
     doc = json.loads((inner / "CesiumMan.gltf").read_text())
     doc["images"][0] = {"uri": "../secret.png"}
     (inner / "CesiumMan.gltf").write_text(json.dumps(doc))
-    with pytest.raises(InputError, match=r"images\[0\] points outside its folder \('\.\./secret\.png'\); refused"):
+    with pytest.raises(InputError, match=r"images\[0\].uri: points outside its folder \('\.\./secret\.png'\); refused"):
         read_gltf(inner / "CesiumMan.gltf")
 
 
