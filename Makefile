@@ -10,7 +10,7 @@ SOURCES := pyproject.toml setup.py converters/_bvhscan.c
 # tests that open the HTML reports. Installed when missing (as root, or through sudo); on a system
 # without apt, install the equivalents yourself.
 SYSTEM_RENDER := libegl1 libegl-mesa0 libgl1-mesa-dri
-SYSTEM_TEST   := $(SYSTEM_RENDER) chromium chromium-driver
+SYSTEM_TEST   := $(SYSTEM_RENDER) chromium chromium-driver assimp-utils
 define system_packages
 	@if command -v dpkg >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then \
 	  missing=$$(for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -32,13 +32,16 @@ $(VENV)/.base: $(SOURCES)
 	$(PY) -m compileall -q pipeline converters stages configs > /dev/null
 	@touch $@
 
-# Test dependencies: Blender's bpy (about 370 MB) as an independent oracle of every format, and
-# the Khronos glTF Validator (npm) for the glTF writer.
+# Test dependencies: Blender's bpy (about 370 MB) as an independent oracle of every format, the
+# Khronos glTF Validator (npm) for the glTF writer, and for the FBX writer the readers studios use:
+# Autodesk's FBX SDK as linked into FBX2glTF (npm, which ships the binary) and assimp (Debian).
 GLTF_VALIDATOR := gltf-validator@2.0.0-dev.3.10
-$(VENV)/.test: $(VENV)/.base
+FBX2GLTF       := fbx2gltf@0.9.7
+$(VENV)/.test: $(VENV)/.base Makefile
 	$(call system_packages,$(SYSTEM_TEST))
 	$(PY) -m pip install --quiet -e ".[test,oracle]"
-	mkdir -p $(VENV)/node && npm install --prefix $(VENV)/node --silent --no-audit --no-fund $(GLTF_VALIDATOR)
+	mkdir -p $(VENV)/node && npm install --prefix $(VENV)/node --silent --no-audit --no-fund $(GLTF_VALIDATOR) $(FBX2GLTF)
+	chmod +x $(VENV)/node/node_modules/fbx2gltf/bin/Linux/FBX2glTF
 	@touch $@
 
 $(VENV)/.bench: $(VENV)/.render

@@ -202,7 +202,7 @@ def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
 FBX = Format(
     name="fbx",
     extensions=(".fbx",),
-    version="3",
+    version="5",
     description="Autodesk FBX: binary and ASCII read (ufbx), binary 7.4 written, skinned mesh carried",
     read=read_fbx,
     write=write_fbx,

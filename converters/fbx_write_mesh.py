@@ -19,11 +19,14 @@ Matrices are stored as FBX does, translation in elements 12 to 14.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
 from mocap.pipeline.mesh import SkinnedMesh
+
+from .fbx_binary import Int64, Node
+from .fbx_document import P
 
 __all__ = ["add_mesh"]
 
@@ -35,15 +38,13 @@ def _fbx_matrix(m: np.ndarray) -> np.ndarray:
 def add_mesh(
     mesh: SkinnedMesh,
     *,
-    objects: object,
-    connections: object,
+    objects: Node,
+    connections: Node,
     ids: Iterator[int],
-    int64: Callable[[int], int],
     joint_ids: dict[str, int],
     joint_bind: dict[str, np.ndarray],
     to_file: np.ndarray,
     length_scale: float,
-    p: Callable[..., None],
 ) -> dict[str, int]:
     """Add ``mesh`` to the ``objects`` and ``connections`` records; returns object counts by kind.
 
@@ -62,8 +63,8 @@ def add_mesh(
     corners = mesh.corner_vertices.astype(np.int64).copy()
     ends = np.cumsum(mesh.face_sizes) - 1
     corners[ends] = -corners[ends] - 1
-    geometry_id, model_id = int64(next(ids)), int64(next(ids))
-    geometry = objects.add("Geometry", geometry_id, f"{mesh.name}\x00\x01Geometry", "Mesh")  # type: ignore[attr-defined]
+    geometry_id, model_id = Int64(next(ids)), Int64(next(ids))
+    geometry = objects.add("Geometry", geometry_id, f"{mesh.name}\x00\x01Geometry", "Mesh", scope=True)
     geometry.add("GeometryVersion", 124)
     geometry.add("Vertices", positions.reshape(-1).astype("<f8"))
     geometry.add("PolygonVertexIndex", corners.astype("<i4"))
@@ -101,48 +102,52 @@ def add_mesh(
         entry.add("Type", kind)
         entry.add("TypedIndex", 0)
 
-    model = objects.add("Model", model_id, f"{mesh.name}\x00\x01Model", "Mesh")  # type: ignore[attr-defined]
+    model = objects.add("Model", model_id, f"{mesh.name}\x00\x01Model", "Mesh", scope=True)
     model.add("Version", 232)
     props = model.add("Properties70")
-    p(props, "Lcl Translation", "Lcl Translation", "", "A", 0.0, 0.0, 0.0)
-    p(props, "Lcl Rotation", "Lcl Rotation", "", "A", 0.0, 0.0, 0.0)
-    p(props, "Lcl Scaling", "Lcl Scaling", "", "A", 1.0, 1.0, 1.0)
+    P(props, "InheritType", "enum", "", "", 1)  # the template's default (0, RrSs) is refused by some readers
+    P(props, "DefaultAttributeIndex", "int", "Integer", "", 0)
+    P(props, "Lcl Translation", "Lcl Translation", "", "A+", 0.0, 0.0, 0.0)
+    P(props, "Lcl Rotation", "Lcl Rotation", "", "A+", 0.0, 0.0, 0.0)
+    P(props, "Lcl Scaling", "Lcl Scaling", "", "A+", 1.0, 1.0, 1.0)
+    model.add("MultiLayer", 0)
+    model.add("MultiTake", 0)
     model.add("Shading", True)
     model.add("Culling", "CullingOff")
-    connections.add("C", "OO", geometry_id, model_id)  # type: ignore[attr-defined]
-    connections.add("C", "OO", model_id, int64(0))  # type: ignore[attr-defined]
+    connections.add("C", "OO", geometry_id, model_id)
+    connections.add("C", "OO", model_id, Int64(0))
     for name in mesh.materials:
-        material_id = int64(next(ids))
-        material = objects.add("Material", material_id, f"{name}\x00\x01Material", "")  # type: ignore[attr-defined]
+        material_id = Int64(next(ids))
+        material = objects.add("Material", material_id, f"{name}\x00\x01Material", "", scope=True)
         material.add("Version", 102)
         material.add("ShadingModel", "lambert")
         material.add("MultiLayer", 0)
         props = material.add("Properties70")
-        p(props, "DiffuseColor", "Color", "", "A", 0.8, 0.8, 0.8)
-        connections.add("C", "OO", material_id, model_id)  # type: ignore[attr-defined]
+        P(props, "DiffuseColor", "Color", "", "A", 0.8, 0.8, 0.8)
+        connections.add("C", "OO", material_id, model_id)
 
-    skin_id = int64(next(ids))
-    skin = objects.add("Deformer", skin_id, f"{mesh.name}\x00\x01Deformer", "Skin")  # type: ignore[attr-defined]
+    skin_id = Int64(next(ids))
+    skin = objects.add("Deformer", skin_id, f"{mesh.name}\x00\x01Deformer", "Skin", scope=True)
     skin.add("Version", 101)
     skin.add("Link_DeformAcuracy", 50.0)
-    connections.add("C", "OO", skin_id, geometry_id)  # type: ignore[attr-defined]
+    connections.add("C", "OO", skin_id, geometry_id)
     identity = _fbx_matrix(np.eye(4))
     bind_file = {name: matrix_to_file(m) for name, m in joint_bind.items()}
     for j, name in enumerate(mesh.skin_joints):
         mine = mesh.weight_joint == j
-        cluster_id = int64(next(ids))
-        cluster = objects.add("Deformer", cluster_id, f"{name}\x00\x01SubDeformer", "Cluster")  # type: ignore[attr-defined]
+        cluster_id = Int64(next(ids))
+        cluster = objects.add("Deformer", cluster_id, f"{name}\x00\x01SubDeformer", "Cluster", scope=True)
         cluster.add("Version", 100)
         cluster.add("UserData", "", "")
         cluster.add("Indexes", mesh.weight_vertex[mine].astype("<i4"))
         cluster.add("Weights", mesh.weight_value[mine].astype("<f8"))
         cluster.add("Transform", _fbx_matrix(np.linalg.inv(bind_file[name])))  # mesh to bone at bind time
         cluster.add("TransformLink", _fbx_matrix(bind_file[name]))
-        connections.add("C", "OO", cluster_id, skin_id)  # type: ignore[attr-defined]
-        connections.add("C", "OO", joint_ids[name], cluster_id)  # type: ignore[attr-defined]
+        connections.add("C", "OO", cluster_id, skin_id)
+        connections.add("C", "OO", joint_ids[name], cluster_id)
 
-    pose_id = int64(next(ids))
-    pose = objects.add("Pose", pose_id, "BindPose\x00\x01Pose", "BindPose")  # type: ignore[attr-defined]
+    pose_id = Int64(next(ids))
+    pose = objects.add("Pose", pose_id, "BindPose\x00\x01Pose", "BindPose", scope=True)
     pose.add("Type", "BindPose")
     pose.add("Version", 100)
     pose.add("NbPoseNodes", 1 + len(joint_ids))
