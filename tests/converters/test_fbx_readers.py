@@ -181,6 +181,7 @@ def test_the_fbx_sdk_reads_the_kenney_mesh_and_its_skin(written: dict[str, tuple
     assert sorted(gltf["nodes"][j]["name"] for j in skin["joints"]) == sorted(motion.mesh.skin_joints)  # every bone
     weights = _accessor(gltf, blob, primitive["attributes"]["WEIGHTS_0"])
     assert np.allclose(weights.sum(axis=1), 1.0, atol=1e-3)
+    assert [m["name"] for m in gltf["materials"]] == list(motion.mesh.materials)  # ("skin",)
 
 
 _ORIGINAL: list[tuple[dict, bytes, str]] = []  # type: ignore[type-arg]
