@@ -27,8 +27,17 @@ def _letter(axis: FloatArray) -> tuple[str, float]:
     return _LETTERS[k], float(np.sign(axis[k]))
 
 
-def split_angles(local_quat_wxyz: FloatArray, dof_bone: np.ndarray, dof_axes: FloatArray) -> FloatArray:
-    """DOF angles ``(F, D)`` (radians) of local rotations ``(F, B, 4)``."""
+def split_angles(
+    local_quat_wxyz: FloatArray, dof_bone: np.ndarray, dof_axes: FloatArray, *, limits: tuple[FloatArray, FloatArray] | None = None
+) -> FloatArray:
+    """DOF angles ``(F, D)`` (radians) of local rotations ``(F, B, 4)``.
+
+    Without ``limits`` the angles are continuous curves over the frames (unwrapped). With
+    ``limits`` (lower and upper ``(D,)``), each frame's angles are the ones of the two Euler
+    solutions of a ball or universal joint (``(a, b, c)`` and ``(a + pi, pi - b, c + pi)``, each in
+    (-pi, pi]) that lies nearer to the limits (a universal joint's dropped third angle counting as
+    limited to 0): the angles to clamp, never a multiple of 2 pi away from the box.
+    """
     frames = local_quat_wxyz.shape[0]
     out = np.zeros((frames, len(dof_bone)))
     for bone in np.unique(dof_bone):
@@ -41,10 +50,34 @@ def split_angles(local_quat_wxyz: FloatArray, dof_bone: np.ndarray, dof_axes: Fl
             continue
         letters, signs = zip(*(_letter(dof_axes[d]) for d in dofs))
         order = "".join(letters) + "".join(c for c in _LETTERS if c not in letters)
-        angles = rot.to_euler(q, order)
+        if limits is None:
+            angles = rot.to_euler(q, order)
+        else:
+            angles = _nearest_solution(rot.to_euler(q[None], order)[0], signs, limits[0][dofs], limits[1][dofs])
         for i, d in enumerate(dofs):
             out[:, d] = signs[i] * angles[:, i]
     return out
+
+
+def _wrap(angles: FloatArray) -> FloatArray:
+    return np.angle(np.exp(1j * angles))
+
+
+def _nearest_solution(angles: FloatArray, signs: tuple[float, ...], lower: FloatArray, upper: FloatArray) -> FloatArray:
+    """Of the two Euler solutions ``(F, 3)`` of each frame, the one nearer the DOF limits."""
+    first = _wrap(angles)
+    second = _wrap(angles + np.array([np.pi, 0.0, np.pi]))
+    second[:, 1] = _wrap(np.pi - angles[:, 1])
+    count = len(lower)
+    low = np.zeros(3)
+    high = np.zeros(3)
+    low[:count] = np.minimum(np.asarray(signs) * lower, np.asarray(signs) * upper)
+    high[:count] = np.maximum(np.asarray(signs) * lower, np.asarray(signs) * upper)
+
+    def outside(a: FloatArray) -> FloatArray:
+        return np.sum(np.maximum(a - high, 0.0) + np.maximum(low - a, 0.0), axis=-1)
+
+    return np.where((outside(second) < outside(first))[:, None], second, first)
 
 
 def compose_angles(angles: FloatArray, dof_bone: np.ndarray, dof_axes: FloatArray, num_bones: int) -> FloatArray:

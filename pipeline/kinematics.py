@@ -1,6 +1,14 @@
-"""Forward kinematics, vectorised over frames: world positions and rotations of every joint."""
+"""Forward kinematics, vectorised over frames and over the joints of each depth of the tree:
+world positions and rotations of every joint.
+
+A skeleton's joints are grouped by depth (the root 0, its children 1, ...); each depth is one
+vectorised step over every frame and every joint of that depth, so a 100-joint skeleton that is
+15 joints deep costs 15 steps, not 100.
+"""
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -11,22 +19,42 @@ from .motion import Motion
 from .rotations import FloatArray
 from .skeleton import Skeleton
 
-__all__ = ["forward_kinematics", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices", "transforms", "bind_matrices"]
+__all__ = ["forward_kinematics", "depth_levels", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices", "transforms", "bind_matrices"]
+
+
+@functools.lru_cache(maxsize=256)
+def depth_levels(parents: tuple[int, ...]) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """The joints of each depth and their parents, root depth first (parents come before
+    children, as :class:`~mocap.pipeline.skeleton.Skeleton` keeps them)."""
+    depth: list[int] = []
+    for p in parents:
+        depth.append(0 if p < 0 else depth[p] + 1)
+    levels = []
+    for d in range(max(depth, default=-1) + 1):
+        joints = np.array([j for j, k in enumerate(depth) if k == d], dtype=np.intp)
+        levels.append((joints, np.array([parents[j] for j in joints], dtype=np.intp)))
+    return tuple(levels)
 
 
 def _chain(
     parents: tuple[int, ...], local_rot: FloatArray, local_pos: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """World (positions, rotations) from local ones; leading axes are broadcast, joints on axis -2."""
-    world_pos = np.empty_like(local_pos)
-    world_rot = np.empty_like(local_rot)
-    for j, p in enumerate(parents):
-        if p < 0:
-            world_rot[..., j, :] = local_rot[..., j, :]
-            world_pos[..., j, :] = local_pos[..., j, :]
-        else:
-            world_rot[..., j, :] = rot.multiply(world_rot[..., p, :], local_rot[..., j, :])
-            world_pos[..., j, :] = world_pos[..., p, :] + rot.rotate(world_rot[..., p, :], local_pos[..., j, :])
+    local_rot = np.asarray(local_rot, dtype=np.float64)
+    local_pos = np.asarray(local_pos, dtype=np.float64)
+    shape = np.broadcast_shapes(local_rot.shape[:-1], local_pos.shape[:-1])
+    world_pos = np.empty(shape + (3,))
+    world_rot = np.empty(shape + (4,))
+    local_rot = np.broadcast_to(local_rot, shape + (4,))
+    local_pos = np.broadcast_to(local_pos, shape + (3,))
+    for depth, (joints, ups) in enumerate(depth_levels(tuple(parents))):
+        if depth == 0:
+            world_rot[..., joints, :] = local_rot[..., joints, :]
+            world_pos[..., joints, :] = local_pos[..., joints, :]
+            continue
+        parent_rot = world_rot[..., ups, :]
+        world_rot[..., joints, :] = rot.multiply(parent_rot, local_rot[..., joints, :])
+        world_pos[..., joints, :] = world_pos[..., ups, :] + rot.rotate(parent_rot, local_pos[..., joints, :])
     return world_pos, world_rot
 
 

@@ -23,6 +23,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from mocap.pipeline import contact
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.artifacts import Report, Trace
 from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
@@ -226,7 +227,7 @@ class TrackStage(Stage):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
     name = "track"
-    version = "3"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing
+    version = "4"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure
     consumes = ("rig", "source")
     produces = ("rig", "tracking", "trace", "reference")
     Config = TrackConfig
@@ -305,9 +306,6 @@ class TrackStage(Stage):
         return {"rig": simulated, "tracking": Report(report), "trace": trace, "reference": dataclasses.replace(motion, mesh=None)}
 
 
-_PLANTED_M_S = 0.1  # a reference foot slower than this is planted (the skate measure's stance)
-
-
 def _tracking_report(character: Any, reference: Any, result: Any, timestep: float, config: TrackConfig, wall: float) -> dict[str, Any]:
     from .output import body_positions
 
@@ -323,13 +321,14 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
         return round(float(values.mean()), 6) if values.size else None
 
     # Stance foot skate: the simulated foot's horizontal speed on level-1 ticks where it is on the
-    # ground and its reference foot is planted (moving under _PLANTED_M_S: mocap feet are rarely
-    # stiller than a few cm/s, so a stricter test finds a handful of stance ticks in a real walk).
+    # ground and its reference foot is planted (mocap.pipeline.contact: the definition the map
+    # stage and its report use too).
     skate = []
     for bone in ("left_foot", "right_foot"):
         j = character.bones.index(bone)
         speed = np.linalg.norm(np.diff(sim[:, j, :2], axis=0), axis=1) / reference.dt
-        planted_ref = np.linalg.norm(np.diff(ref[:, j], axis=0), axis=1) / reference.dt < _PLANTED_M_S
+        planted = contact.planted(ref[:, j], reference.dt, up_axis=2)
+        planted_ref = planted[1:] & planted[:-1]
         on_ground = result.ground_contact[:, j]
         stance = planted_ref & on_ground[1:] & on_ground[:-1] & level1[1:] & level1[:-1]
         skate.extend(speed[stance].tolist())
