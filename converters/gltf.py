@@ -285,7 +285,7 @@ def _read(doc: Doc, options: ReadOptions, warn: Warn) -> list[Motion]:
 
 GLTF = Format(
     name="gltf",
-    extensions=(".glb", ".gltf"),
-    description="glTF 2.0, .glb and .gltf with its buffers (read)",
+    extensions=(".glb", ".gltf", ".vrm"),
+    description="glTF 2.0, .glb, .gltf with its buffers, and VRM's .vrm (read)",
     read=read_gltf,
 )

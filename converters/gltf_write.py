@@ -240,8 +240,8 @@ GLB = Format(
 
 GLTF_WRITER = Format(
     name="gltf",
-    extensions=(".gltf", ".glb"),
-    description="glTF 2.0: .glb and .gltf with its buffers read; .gltf + .bin written",
+    extensions=(".gltf", ".glb", ".vrm"),
+    description="glTF 2.0: .glb, .gltf with its buffers and VRM's .vrm (a .glb) read; .gltf + .bin written",
     read=read_gltf,
     write=write_gltf,
     requires=("trimesh",),

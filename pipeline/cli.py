@@ -32,7 +32,7 @@ exit status:
 examples:
   mocap demo -o out/                          import, map, track, export on the built-in walk
   mocap run takes/ -o out/ --preview          and render each clip: frames, contact sheet, GIF, plots in report.html
-  mocap run takes/ -o out/ -j 4               every .bvh .fbx .glb .gltf under takes/, 4 worker processes
+  mocap run takes/ -o out/ -j 4               every .bvh .fbx .glb .gltf .vrm under takes/, 4 worker processes
   mocap run a.fbx -o out/ --set stages.export.skeleton=source   the simulated motion on a.fbx's skeleton
   mocap run a.bvh -o out/ --set 'pipeline.stages=["import","map","export"]'   mapped, not simulated
   mocap stage import walk.bvh -o walk.mcb     one stage; its output is an intermediate file
@@ -528,8 +528,10 @@ def _mapping_summary(motion: Any, save_to: Path | None) -> dict[str, Any]:
     """The rig mapping the map stage would detect for a motion."""
     from mocap.stages.map import detect_mapping, mapping_toml
 
+    from .kinematics import world_positions
+
     try:
-        mapping, _ = detect_mapping(motion.skeleton)
+        mapping, _ = detect_mapping(motion.skeleton, points=world_positions(motion))
     except MocapError as exc:
         if save_to:
             raise

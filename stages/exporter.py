@@ -86,9 +86,12 @@ class ExportStage(Stage):
 def _back_onto_source(rig_motion: Any, source: Any, report: Mapping[str, Any]) -> Any:
     """The rig motion put back onto the source skeleton, frames aligned as the map stage left them."""
     from mocap.pipeline.rig import load_rig
-    from mocap.stages.map import mapping_from_report, to_source
+    from mocap.stages.map import Reference, mapping_from_report, to_source
 
-    if report.get("dropped_first_frame"):
-        source = source.frames(1)
+    dropped = int(report.get("dropped_leading_frames", 0))
+    if dropped:
+        source = source.frames(dropped)
     mapping = mapping_from_report(report, source.skeleton)
-    return to_source(rig_motion, source, mapping, load_rig(report.get("rig", "paper18")), scale_to_source=report.get("scale_mode") == "source")
+    reference = Reference.from_json(report["reference"]) if "reference" in report else None
+    return to_source(rig_motion, source, mapping, load_rig(report.get("rig", "paper18")), scale_to_source=report.get("scale_mode") == "source",
+                     reference=reference)

@@ -2,9 +2,11 @@
 
 Modules: :mod:`.names` (name normalisation), :mod:`.mapping` (presets in ``configs/mappings``,
 their scores, the :class:`~.mapping.Mapping` they give), :mod:`.topology` (mapping by shape, and
-the refusal of non-humanoids), :mod:`.retarget` (the motion onto the rig from world bone
-directions), :mod:`.measures` (how faithful the result is). Consumes ``source``, produces ``rig``
-and the ``mapping`` report.
+the refusal of non-humanoids), :mod:`.reference` (the clip's world pose and standing reference),
+:mod:`.retarget` (the motion onto the rig from world bone directions, in the phases of
+:mod:`.aims`, :mod:`.legs`, :mod:`.projection` and :mod:`.feet`), :mod:`.measures` (how faithful
+the result is), :mod:`.back` (a rig motion back onto the source). Consumes ``source``, produces
+``rig`` and the ``mapping`` report. ``README.md`` beside this file lists the gotchas.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from typing import Any, Literal
 import numpy as np
 
 from mocap.pipeline.artifacts import Report
-from mocap.pipeline.kinematics import world_positions
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, MocapError, StageError
 from mocap.pipeline.motion import Motion
@@ -26,14 +27,15 @@ from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
 
-from .mapping import Mapping, best_preset, load_preset, mapping_toml, preset_names, resolve
+from .mapping import Mapping, best_preset, load_preset, mapping_toml, nearest_preset_hint, preset_names, resolve
 from .back import to_source
 from .mapping import finish
 from .measures import mapping_measures
+from .reference import Reference, clip_reference, leading_reference_frames, source_pose, standing_frame
 from .retarget import retarget
-from .topology import map_by_topology
+from .topology import NotHumanoid, map_by_topology
 
-__all__ = ["MapConfig", "MapStage", "Mapping", "detect_mapping", "mapping_from_report", "mapping_toml", "preset_names", "to_source"]
+__all__ = ["MapConfig", "MapStage", "Mapping", "Reference", "detect_mapping", "mapping_from_report", "mapping_toml", "preset_names", "to_source"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -48,8 +50,9 @@ class MapConfig:
         scale: "rig" keeps the rig's Table I size (what the physics stage simulates); "source"
             scales the rig to the source's leg length.
         rig: the rig preset or TOML file to map onto.
-        drop_reference_pose: drop a first frame that is a reference pose rather than part of the
-            take (the cgspeed CMU files start with a T-pose: a jump no other frame makes).
+        drop_reference_pose: drop the frames at the start that hold a reference pose rather than
+            being part of the take (the cgspeed CMU files start with a T-pose: a jump no other
+            frame makes), reported as ``dropped_leading_frames``.
     """
 
     preset: str = "auto"
@@ -63,27 +66,33 @@ class MapConfig:
             raise ConfigError(f"stages.map.preset: Invalid preset {self.preset!r}. Valid names: {['auto', 'topology', *preset_names()]}")
 
 
-def detect_mapping(skeleton: Skeleton, config: MapConfig = MapConfig()) -> tuple[Mapping, dict[str, float]]:
-    """The mapping ``config`` asks for, and every preset's coverage of the skeleton's names."""
+def detect_mapping(skeleton: Skeleton, config: MapConfig = MapConfig(), *, points: np.ndarray | None = None) -> tuple[Mapping, dict[str, float]]:
+    """The mapping ``config`` asks for, and every preset's coverage of the skeleton's names.
+    ``points`` ``(F, P, 3)``: the clip's world pose, from which the shape is read when no preset
+    names the joints (default: the zero pose)."""
+    standing = None if points is None else points[standing_frame(points, tips=_tips(skeleton))]
     if config.mapping_file:
         preset = load_preset(Path(config.mapping_file))
         mapping = resolve(preset, skeleton)
         return Mapping(**{**mapping.__dict__, "preset": f"file:{Path(config.mapping_file).name}"}), {}
     if config.preset == "topology":
-        return map_by_topology(skeleton), {}
+        return map_by_topology(skeleton, standing, points), {}
     if config.preset != "auto":
         return resolve(load_preset(config.preset), skeleton), {}
     preset, _, table = best_preset(skeleton)
     if preset is not None:
         return resolve(preset, skeleton), table
-    return map_by_topology(skeleton), table
+    try:
+        return map_by_topology(skeleton, standing, points), table
+    except NotHumanoid as exc:
+        raise exc.with_hint(nearest_preset_hint(skeleton)) from None
 
 
 class MapStage(Stage):
     """Map the clip onto the 18-bone rig."""
 
     name = "map"
-    version = "1"
+    version = "2"  # 2: a standing frame of the clip, not the zero pose, as the reference
     consumes = ("source",)
     produces = ("rig", "mapping")
     Config = MapConfig
@@ -100,13 +109,17 @@ class MapStage(Stage):
 
     def run(self, inputs: MappingABC[str, Any], config: MapConfig, context: StageContext) -> MappingABC[str, Any]:
         source: Motion = inputs["source"]
-        dropped = config.drop_reference_pose and _starts_with_reference_pose(source)
+        whole = source_pose(source)
+        dropped = leading_reference_frames(whole.points) if config.drop_reference_pose else 0
+        pose = whole.frames(dropped)
         if dropped:
-            context.warn("map: frame 0 is a reference pose, not part of the take (it jumps to frame 1); dropped")
-            source = source.frames(1)
+            frames = "frame 0 is" if dropped == 1 else f"frames 0 to {dropped - 1} are"
+            context.warn(f"map: {frames} a reference pose, not part of the take (it jumps to frame {dropped}); dropped")
+            source = source.frames(dropped)
         rig = load_rig(config.rig)
-        mapping, scores = detect_mapping(source.skeleton, config)
-        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source")
+        mapping, scores = detect_mapping(source.skeleton, config, points=pose.points)
+        reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=float(source.frame_time_s))
+        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference)
         names = source.skeleton.names
         report: dict[str, Any] = {
             "preset": mapping.preset,
@@ -114,11 +127,12 @@ class MapStage(Stage):
             "mapped": {bone: joints for bone, joints in mapping.named(source.skeleton).items() if joints},
             "unmapped": [names[j] for j in mapping.unmapped],
             "clamped_frames": result.clamped_frames,
-            "dropped_first_frame": dropped,
+            "dropped_leading_frames": dropped,
+            "reference": reference.to_json(),
             "rig": config.rig,
             "scale_mode": config.scale,
             "scale": round(result.scale, 6),
-            **mapping_measures(source, mapping, result.motion, rig),
+            **mapping_measures(source, mapping, result.motion, rig, source_points=pose.points),
         }
         if scores:
             report["preset_scores"] = scores
@@ -128,14 +142,10 @@ class MapStage(Stage):
         return {"rig": result.motion, "mapping": Report(report)}
 
 
-def _starts_with_reference_pose(motion: Motion) -> bool:
-    """Whether frame 0 jumps to frame 1 by far more than any later frame moves (and by 10 cm)."""
-    if motion.num_frames < 10:
-        return False
-    points = world_positions(motion)
-    points = points - points[:, :1]  # the pose, not where it is
-    steps = np.linalg.norm(np.diff(points, axis=0), axis=-1).max(axis=1)
-    return bool(steps[0] > 0.10 and steps[0] > 8.0 * np.percentile(steps[1:], 99))
+def _tips(skeleton: Skeleton) -> np.ndarray:
+    """Indices of the skeleton's tips among its points: childless joints, then its end sites."""
+    leaves = [j for j in range(skeleton.num_joints) if not skeleton.children(j) and j not in skeleton.end_site_parents]
+    return np.array(leaves + [skeleton.num_joints + i for i in range(len(skeleton.end_site_parents))], dtype=np.intp)
 
 
 def mapping_from_report(report: MappingABC[str, Any], skeleton: Skeleton) -> Mapping:

@@ -29,6 +29,7 @@ from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
 
 from .mapping import Mapping
+from .reference import Reference
 from .retarget import retarget
 
 __all__ = ["to_source"]
@@ -38,13 +39,14 @@ __all__ = ["to_source"]
 _OWN_MOTION = ("left_shoulder", "right_shoulder")
 
 
-def to_source(rig_motion: Motion, source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: bool = False) -> Motion:
-    """``rig_motion`` ``(F frames)`` on ``source``'s skeleton; ``source`` has the same ``F`` frames."""
+def to_source(rig_motion: Motion, source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: bool = False, reference: Reference | None = None) -> Motion:
+    """``rig_motion`` ``(F frames)`` on ``source``'s skeleton; ``source`` has the same ``F`` frames.
+    ``reference``: the one the mapping used (its report's), so that the mapping is made again exactly."""
     if rig_motion.num_frames != source.num_frames:
         raise StageError(f"export: the rig motion has {rig_motion.num_frames} frames, its source {source.num_frames}; expected the same")
     skeleton = source.skeleton
     names = [b.name for b in rig.bones]
-    mirrored = retarget(source, mapping, rig, scale_to_source=scale_to_source)
+    mirrored = retarget(source, mapping, rig, scale_to_source=scale_to_source, reference=reference)
     rig_world = forward_kinematics(rig_motion)[1]
     reference = forward_kinematics(mirrored.motion)[1]
     change = rot.multiply(rig_world, rot.conjugate(reference))  # C_b, (F, B, 4)

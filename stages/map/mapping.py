@@ -8,6 +8,8 @@ as indices into the source's points: joints ``0..J-1`` then end sites ``J..J+E-1
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -18,9 +20,9 @@ from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.skeleton import Skeleton
 
-from .names import key
+from .names import is_helper, is_thumb, key
 
-__all__ = ["Mapping", "Preset", "ESSENTIAL", "load_preset", "preset_names", "best_preset", "resolve", "mapping_toml"]
+__all__ = ["Mapping", "Preset", "ESSENTIAL", "load_preset", "preset_names", "best_preset", "missing_bones", "nearest_preset_hint", "resolve", "mapping_toml"]
 
 #: Rig bones a humanoid must provide (``hip_to_torso``, ``torso`` and the shoulders may fold away).
 ESSENTIAL = tuple(b for b in RIG_BONES if b not in ("hip_to_torso", "torso", "left_shoulder", "right_shoulder"))
@@ -52,6 +54,9 @@ class Mapping:
             for ``hip_to_torso``, ``torso`` and shoulders).
         ends: rig bone -> point indices whose mean is where the bone ends (joints or end sites).
         unmapped: source joints that belong to no rig bone (fingers, props, roots above the hips).
+        rest_is_reference: the skeleton's zero pose is the rig's own rest pose, the reference its
+            turns are measured from (mocap's own rig; any other skeleton's reference comes from
+            its motion).
     """
 
     preset: str
@@ -59,6 +64,7 @@ class Mapping:
     chains: dict[str, tuple[int, ...]]
     ends: dict[str, tuple[int, ...]]
     unmapped: tuple[int, ...]
+    rest_is_reference: bool = False
 
     def start(self, bone: str) -> int | None:
         chain = self.chains.get(bone, ())
@@ -75,6 +81,7 @@ class Preset:
     bones: dict[str, tuple[str, ...]]  # rig bone -> normalised keys, both sides
     pass_through: tuple[str, ...]
     signature: tuple[str, ...] = ()  # raw-name prefixes only this convention uses
+    rest_is_reference: bool = False  # the zero pose is the rig's rest pose (mocap's own rig)
 
 
 def _mirror(k: str) -> str:
@@ -103,8 +110,12 @@ def _parse(data: dict[str, Any], where: str) -> Preset:
     signature = data.get("signature", [])
     if not isinstance(signature, list) or not all(isinstance(x, str) and x for x in signature):
         raise ConfigError(f"{where}: signature: expected a list of name prefixes, got {signature!r}")
+    rest_is_reference = data.get("rest_is_reference", False)
+    if not isinstance(rest_is_reference, bool):
+        raise ConfigError(f"{where}: rest_is_reference: expected true or false, got {rest_is_reference!r}")
     return Preset(
         signature=tuple(signature),
+        rest_is_reference=rest_is_reference,
         name=str(data.get("name", Path(where).stem)),
         description=str(data.get("description", "")),
         bones=bones,
@@ -113,23 +124,37 @@ def _parse(data: dict[str, Any], where: str) -> Preset:
 
 
 def preset_names() -> list[str]:
+    """The packaged presets' names (``configs/mappings/*.toml``)."""
+    return list(_preset_names())
+
+
+@functools.lru_cache(maxsize=1)
+def _preset_names() -> tuple[str, ...]:
     folder = resources.files("mocap.configs").joinpath("mappings")
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return tuple(sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml")))
 
 
 def load_preset(name_or_path: str | Path) -> Preset:
-    """A preset by name (``configs/mappings/<name>.toml``) or from a TOML file."""
+    """A preset by name (``configs/mappings/<name>.toml``, read once per process) or from a TOML
+    file (read each time: the user may be editing it)."""
     path = Path(name_or_path)
     if path.suffix == ".toml":
         if not path.is_file():
             raise ConfigError(f"{path}: mapping file not found")
-        text, where = path.read_text(encoding="utf-8"), str(path)
-    else:
-        names = preset_names()
-        if str(name_or_path) not in names:
-            raise ConfigError(f"Invalid mapping preset {str(name_or_path)!r}. Valid names: {names}")
-        text = resources.files("mocap.configs").joinpath(f"mappings/{name_or_path}.toml").read_text(encoding="utf-8")
-        where = f"configs/mappings/{name_or_path}.toml"
+        return _parse_text(path.read_text(encoding="utf-8"), str(path))
+    names = preset_names()
+    if str(name_or_path) not in names:
+        raise ConfigError(f"Invalid mapping preset {str(name_or_path)!r}. Valid names: {names}")
+    return _packaged_preset(str(name_or_path))
+
+
+@functools.lru_cache(maxsize=None)
+def _packaged_preset(name: str) -> Preset:
+    text = resources.files("mocap.configs").joinpath(f"mappings/{name}.toml").read_text(encoding="utf-8")
+    return _parse_text(text, f"configs/mappings/{name}.toml")
+
+
+def _parse_text(text: str, where: str) -> Preset:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -146,6 +171,25 @@ def _score(preset: Preset, keys: dict[str, int], names: tuple[str, ...] = ()) ->
     if preset.signature and any(n.startswith(preset.signature) for n in names):
         found += 3
     return covered / len(ESSENTIAL), found, found / max(1, len(listed))
+
+
+def missing_bones(preset: Preset, skeleton: Skeleton) -> list[str]:
+    """The essential rig bones none of whose names in ``preset`` the skeleton has."""
+    keys = {key(n) for n in skeleton.names}
+    return [b for b in ESSENTIAL if not any(k in keys for k in preset.bones.get(b, ()))]
+
+
+def nearest_preset_hint(skeleton: Skeleton) -> str:
+    """``"; nearest preset: <name> (...)"``: the preset that names most of the skeleton, and what
+    it lacks; empty when none names any of it."""
+    keys = {key(n): i for i, n in enumerate(skeleton.names)}
+    scored = sorted(((_score(load_preset(name), keys, skeleton.names), name) for name in preset_names()), reverse=True)
+    (coverage, found, _), name = scored[0]
+    if found == 0:
+        return ""
+    missing = missing_bones(load_preset(name), skeleton)
+    lacks = ", ".join(f"{b} ({'/'.join(load_preset(name).bones[b][:2])})" for b in missing[:4]) + (" ..." if len(missing) > 4 else "")
+    return f"; nearest preset: {name}, which finds {len(ESSENTIAL) - len(missing)} of the {len(ESSENTIAL)} essential bones (not found: {lacks})"
 
 
 def best_preset(skeleton: Skeleton) -> tuple[Preset | None, float, dict[str, float]]:
@@ -165,21 +209,33 @@ def _sites(skeleton: Skeleton, joint: int) -> list[int]:
     return [skeleton.num_joints + i for i, p in enumerate(skeleton.end_site_parents) if p == joint]
 
 
+def _limb_children(skeleton: Skeleton, joint: int) -> list[int]:
+    """A joint's children that carry the limb on (helpers beside it left out, unless all are)."""
+    kids = skeleton.children(joint)
+    real = [c for c in kids if not is_helper(skeleton.names[c])]
+    return real or list(kids)
+
+
 def _tip(skeleton: Skeleton, joint: int) -> tuple[int, ...]:
     """The far end of a limb tip (head, foot) starting at ``joint``: down its single-child line to
-    the end site, or to the joint where it branches."""
+    the end site, or to the joint where it branches; helper joints beside it (a toe's share bone)
+    are never the line."""
     at = joint
-    while len(skeleton.children(at)) == 1 and not _sites(skeleton, at):
-        at = skeleton.children(at)[0]
+    while len(_limb_children(skeleton, at)) == 1 and not _sites(skeleton, at):
+        at = _limb_children(skeleton, at)[0]
     sites = _sites(skeleton, at)
     if sites and not skeleton.children(at):
         return (sites[0],)
-    return (at,) if at != joint else tuple(skeleton.children(at)) or tuple(sites[:1]) or (joint,)
+    return (at,) if at != joint else tuple(_limb_children(skeleton, at)) or tuple(sites[:1]) or (joint,)
 
 
 def _palm(skeleton: Skeleton, joint: int) -> tuple[int, ...]:
-    """Where a hand starting at ``joint`` ends: the mean of its finger roots, else its tip."""
-    children = skeleton.children(joint)
+    """Where a hand starting at ``joint`` ends: the mean of its finger roots (the thumb's, set
+    apart and moving on its own, left out), else its tip."""
+    children = _limb_children(skeleton, joint)
+    fingers = [c for c in children if not is_thumb(skeleton.names[c])]
+    if len(fingers) > 1:
+        return tuple(fingers)
     return tuple(children) if len(children) > 1 else _tip(skeleton, joint)
 
 
@@ -193,7 +249,9 @@ def resolve(preset: Preset, skeleton: Skeleton) -> Mapping:
     if missing:
         raise ConfigError(f"mapping {preset.name!r}: no source joint found for {missing}")
     coverage, _, precision = _score(preset, keys, skeleton.names)
-    return finish(preset.name, coverage * (0.5 + 0.5 * precision), chains, skeleton, passing={keys[k] for k in preset.pass_through if k in keys})
+    confidence = min(1.0, coverage * (0.5 + 0.5 * precision))
+    mapping = finish(preset.name, confidence, chains, skeleton, passing={keys[k] for k in preset.pass_through if k in keys})
+    return dataclasses.replace(mapping, rest_is_reference=preset.rest_is_reference)
 
 
 def finish(name: str, confidence: float, chains: dict[str, tuple[int, ...]], skeleton: Skeleton, passing: set[int] | None = None) -> Mapping:

@@ -12,7 +12,10 @@ from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
 
 from .mapping import Mapping, load_preset, resolve
-from .retarget import _sole_points, bone_segments, planted_frames
+from mocap.pipeline.contact import planted as planted_frames
+
+from .feet import sole_points
+from .geometry import bone_segments
 
 __all__ = ["MEASURED", "direction_errors", "mapping_measures", "planted_sliding"]
 
@@ -64,9 +67,10 @@ def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float)
     return float(100.0 * speed[both].mean())
 
 
-def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: Rig) -> dict[str, Any]:
-    """The quality measures of a mapped clip, for ``report.json``."""
-    src_points = world_positions(source)
+def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: Rig, *, source_points: np.ndarray | None = None) -> dict[str, Any]:
+    """The quality measures of a mapped clip, for ``report.json`` (``source_points``: the source's
+    :func:`world_positions`, when the caller has them)."""
+    src_points = world_positions(source) if source_points is None else source_points
     errors = direction_errors(source, mapping, rig_motion, src_points)
     every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
     rig_pos, rig_rot = forward_kinematics(rig_motion)
@@ -77,7 +81,7 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     for side in ("left", "right"):
         start = mapping.start(f"{side}_foot")
         foot = names.index(f"{side}_foot")
-        corners = rig_pos[:, foot, None, :] + rot.rotate(rig_rot[:, foot, None, :], _sole_points(rig, side)[None])
+        corners = rig_pos[:, foot, None, :] + rot.rotate(rig_rot[:, foot, None, :], sole_points(rig, side)[None])
         lowest = min(lowest, float(corners[..., 1].min()))
         if start is None:
             continue

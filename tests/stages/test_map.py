@@ -224,7 +224,7 @@ def test_source_to_rig_to_source_keeps_the_bone_directions(round_trip: Path, nam
     back = read_bvh(round_trip / stem / f"{stem}.bvh")[0]
     report = json.loads((round_trip / stem / "report.json").read_text())["mapping"]
     assert back.skeleton.names == original.skeleton.names
-    a = world_positions(original)[1 if report["dropped_first_frame"] else 0 :]
+    a = world_positions(original)[report["dropped_leading_frames"] :]
     b = world_positions(back)
     assert a.shape == b.shape
     skeleton = original.skeleton

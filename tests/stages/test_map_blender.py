@@ -67,7 +67,7 @@ def blender_points(path: Path, heads: list[str], tails: list[str], fps: float = 
 @pytest.fixture(scope="module")
 def mapped(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("map_blender") / "out"
-    result = run_cli("run", BVH_DIR, *OTHER, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","map","export"]')
+    result = run_cli("run", BVH_DIR, *OTHER, *ICLONE, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","map","export"]')
     assert result.returncode == 0, result.stderr
     return out
 
@@ -87,15 +87,18 @@ def _directions(path: Path, joint_of: dict[str, str], tail_of: dict[str, str], f
 # Blender reads binary FBX only; the glTF humanoids have unnamed joints (Blender's Node_<n>).
 OTHER = [DATA / "fbx" / "07_01_cmu.fbx", DATA / "fbx" / "09_11_cmu.fbx", DATA / "fbx" / "maya_kenney_character_7700_binary.fbx",
          DATA / "gltf" / "CesiumMan.glb", DATA / "gltf" / "RiggedFigure.glb"]
+# Character Creator's clips (their zero pose folded, SOURCES.md): held to 2 degrees on the mean and
+# 6 on the 95th percentile.
+ICLONE = sorted((DATA / "bvh_iclone").glob("*.bvh"))
 
 
-@pytest.mark.parametrize("path", [*BVH_FILES, *OTHER], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [*BVH_FILES, *OTHER, *ICLONE], ids=lambda p: p.name)
 def test_blender_sees_the_rig_follow_the_source(path: Path, mapped: Path) -> None:
     report = json.loads((mapped / path.stem / "report.json").read_text())["mapping"]
     first = {bone: joints[0] for bone, joints in report["mapped"].items()}
     source_tail = {"neck": report["mapped"]["neck"][-1]}
     motion = json.loads((mapped / path.stem / "report.json").read_text())["motion"]
-    skip = 1 if report["dropped_first_frame"] else 0
+    skip = report["dropped_leading_frames"]
     source = _directions(path, first, source_tail, motion["fps"], motion["frames"])  # the imported clip's frames
     rig = _directions(mapped / path.stem / f"{path.stem}.bvh", {b: b for b in first}, {"neck": "neck"})
     angles = []
@@ -107,4 +110,5 @@ def test_blender_sees_the_rig_follow_the_source(path: Path, mapped: Path) -> Non
     every = np.concatenate(angles)
     mean, p95 = float(every.mean()), float(np.percentile(every, 95))
     print(f"{path.name}: mean {mean:.2f} deg, p95 {p95:.2f} deg")
-    assert mean <= 3.0 and p95 <= 8.0, (mean, p95)
+    limits = (2.0, 6.0) if path in ICLONE else (3.0, 8.0)
+    assert mean <= limits[0] and p95 <= limits[1], (mean, p95)

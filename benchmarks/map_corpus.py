@@ -1,0 +1,89 @@
+"""The map stage on every humanoid clip of the corpus: how faithful, how clamped, how fast.
+
+For each clip of ../shared/data that maps (and the ones that are refused, with the reason): the
+preset, the bone direction error (mean, 95th percentile; mocap's own measure of the source against
+the rig motion), the rig bones clamped on more than 5 % of the frames, the stance sliding of the
+source's and the rig's ankles, the map stage's time and its real-time factor, and the import time
+beside it. With ``--track``, the track stage's time on the mapped clip too, and map's share of it.
+
+Ends with the distribution over the clips that mapped: how many, the median and the worst of the
+direction error, and the median real-time factor; the last line is
+``mapped=<n>/<m> direction_mean_median=<deg> direction_p95_worst=<deg> map_realtime_median=<x>``.
+
+Usage: python benchmarks/map_corpus.py [--track] [--only SUBSTRING]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+from mocap.pipeline import StageContext
+from mocap.pipeline.errors import MocapError
+from mocap.pipeline.formats import ReadOptions
+from mocap.pipeline.registry import reader_for
+from mocap.stages.map import MapConfig, MapStage
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+READABLE = (".bvh", ".fbx", ".glb", ".gltf")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--track", action="store_true", help="also time the track stage on each mapped clip")
+    parser.add_argument("--only", default="", help="only files whose name contains this")
+    args = parser.parse_args()
+    stage = MapStage()
+    rows = []
+    for path in sorted(p for p in DATA.rglob("*") if p.suffix.lower() in READABLE and args.only in p.name):
+        started = time.perf_counter()
+        try:
+            clips = reader_for(path)(path, ReadOptions(), lambda _: None)
+        except MocapError as exc:
+            print(f"{path.name:48s} unreadable: {exc}")
+            continue
+        read_s = time.perf_counter() - started
+        for clip in clips:
+            context = StageContext(clip=clip.name, input_path=path, warn=lambda _: None)
+            started = time.perf_counter()
+            try:
+                out = stage.run({"source": clip}, MapConfig(), context)
+            except MocapError as exc:
+                print(f"{clip.name[:48]:48s} refused: {' '.join(str(exc).split())[:110]}")
+                continue
+            map_s = time.perf_counter() - started
+            report = out["mapping"].data
+            errors = report["direction_error_deg"]
+            clamped = {b: n for b, n in report["clamped_frames"].items() if n > 0.05 * out["rig"].num_frames}
+            sliding = report["stance_sliding"]
+            slide = " ".join(f"{s[0]} {v['source_cm_s']:.1f}/{v['rig_cm_s']:.1f}" for s, v in sliding.items())
+            realtime = clip.duration_s / map_s if map_s > 0 else float("inf")
+            row = {"clip": clip.name, "mean": errors["mean"], "p95": errors["p95"], "realtime": realtime}
+            line = (f"{clip.name[:48]:48s} {report['preset'][:14]:14s} dir {errors['mean']:5.2f}/{errors['p95']:5.2f} deg  "
+                    f"slide(src/rig cm/s) {slide:22s} map {map_s * 1000:7.1f} ms ({realtime:6.1f}x rt) import {read_s * 1000:6.1f} ms"
+                    f"  clamped>5%: {','.join(f'{b}:{n}' for b, n in clamped.items()) or '-'}")
+            if args.track:
+                from mocap.stages.track import TrackConfig, TrackStage
+
+                started = time.perf_counter()
+                TrackStage().run({"rig": out["rig"]}, TrackConfig(), context)
+                track_s = time.perf_counter() - started
+                line += f"  track {track_s:6.2f} s (map/track {map_s / track_s:.3f})"
+                row["ratio"] = map_s / track_s
+            print(line, flush=True)
+            rows.append(row)
+    if rows:
+        means = [r["mean"] for r in rows]
+        worst = max(rows, key=lambda r: r["p95"])
+        print(f"{len(rows)} clips mapped: direction error mean median {statistics.median(means):.2f} deg, worst mean {max(means):.2f}; "
+              f"p95 worst {worst['p95']:.2f} ({worst['clip']}); real-time factor median {statistics.median(r['realtime'] for r in rows):.1f}")
+        if args.track:
+            print(f"map/track time ratio: median {statistics.median(r['ratio'] for r in rows):.3f}, worst {max(r['ratio'] for r in rows):.3f}")
+        print(f"mapped={len(rows)} direction_mean_median={statistics.median(means):.3f} direction_p95_worst={worst['p95']:.3f} "
+              f"map_realtime_median={statistics.median(r['realtime'] for r in rows):.1f}")
+
+
+if __name__ == "__main__":
+    main()

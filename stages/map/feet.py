@@ -1,0 +1,54 @@
+"""Phase 5 of the retarget, and the rig's soles: where a clamped joint keeps a planted foot off its
+mark the body slides over to put it back, and a foot still through the floor lifts the body.
+
+Shapes: ``F`` frames, ``B`` rig bones.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.rig import Rig
+
+from .inputs import RetargetInputs
+
+__all__ = ["sole_points", "sole_height", "correct_feet"]
+
+
+def sole_points(rig: Rig, side: str) -> np.ndarray:
+    """The four bottom corners of the rig's foot box ``(4, 3)`` in the foot's frame."""
+    shape = rig.bone(f"{side}_foot").shape
+    if shape is None or shape.half_extents_m is None:
+        end = rig.bone(f"{side}_foot").end_m or (0.0, -0.05, 0.1)
+        return np.array([end, (end[0], end[1], -0.3 * end[2])])
+    c, h = np.array(shape.center_m), np.array(shape.half_extents_m)
+    return np.array([c + np.array([sx * h[0], -h[1], sz * h[2]]) for sx in (-1, 1) for sz in (-1, 1)])
+
+
+def sole_height(rig: Rig, side: str, ankle: np.ndarray, foot_world: np.ndarray) -> np.ndarray:
+    """Height ``(F,)`` of the lowest sole corner with the ankle at ``ankle`` ``(F, 3)`` and the
+    foot turned by ``foot_world`` ``(F, 3, 3)``."""
+    corners = np.einsum("fij,cj->fci", foot_world, sole_points(rig, side))
+    return ankle[:, 1] + corners[..., 1].min(axis=1)
+
+
+def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: dict[str, np.ndarray], joint_pos: np.ndarray, solved: np.ndarray) -> np.ndarray:
+    """The root ``(F, 3)`` moved so that planted feet reach their marks ``ankles`` (side ->
+    ``(F, 3)``) as well as the projected rig allows (``joint_pos`` ``(F, B, 3)``, world rotations
+    ``solved`` ``(F, B, 4)``), easing in and out over a tenth of a second, and lifted where a
+    sole is still below the floor."""
+    frames = len(root)
+    shift = np.zeros((frames, 3))
+    weight_sum = np.zeros(frames)
+    sole = np.full(frames, np.inf)
+    for side in ("left", "right"):
+        foot = inputs.index[f"{side}_foot"]
+        ankle = joint_pos[:, foot]
+        weight = inputs.eased_planted(side)
+        miss = ankles[side] - ankle
+        shift[:, [0, 2]] += weight[:, None] * miss[:, [0, 2]]
+        weight_sum += weight
+        sole = np.minimum(sole, sole_height(inputs.rig, side, ankle, rot.to_matrix(solved[:, foot])))
+    root = root + shift / np.maximum(weight_sum, 1.0)[:, None]
+    return root + np.maximum(0.0, -sole)[:, None] * np.array([0.0, 1.0, 0.0])

@@ -1,0 +1,114 @@
+"""What every phase of the retarget reads: the source's bone segments and world pose, the rig's rest
+segments and proportions, the scale between them, the standing reference and the planted feet.
+
+Shapes: ``F`` frames, ``B`` rig bones; source segments ``(F, 3)`` start and end points per bone;
+rig rest segments ``(3,)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.pipeline.contact import planted
+from mocap.pipeline.rig import Rig
+
+from .geometry import Segments, bone_segments, rig_segments, spine_ratio
+from .mapping import Mapping
+from .reference import Reference, SourcePose
+
+__all__ = ["RetargetInputs", "retarget_inputs"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RetargetInputs:
+    """The retarget's inputs, built once by :func:`retarget_inputs`.
+
+    Attributes:
+        rig: the rig mapped onto.
+        index: rig bone name -> its index.
+        rest: the rig's rest segments (scaled to the source with ``scale = "source"``).
+        offsets: ``(B, 3)`` the rig's bone offsets (m), scaled likewise.
+        ratio: how much the source's positions are scaled by (rig legs over source legs; 1 when
+            the rig takes the source's size).
+        spine_ratio: the rig's hip_to_torso length over its torso length.
+        source: the source's bone segments, the spine split in the rig's proportions.
+        pose: the source's world pose.
+        mapping: the source joints of each rig bone.
+        reference: the standing reference the source's turns are measured from.
+        frame_time_s: seconds per frame.
+        planted: side -> ``(F,)`` the frames its source foot is planted
+            (:func:`mocap.pipeline.contact.planted`).
+    """
+
+    rig: Rig
+    index: dict[str, int]
+    rest: Segments
+    offsets: np.ndarray
+    ratio: float
+    spine_ratio: float
+    source: Segments
+    pose: SourcePose
+    mapping: Mapping
+    reference: Reference
+    frame_time_s: float
+    planted: dict[str, np.ndarray]
+
+    @property
+    def frames(self) -> int:
+        return int(self.pose.points.shape[0])
+
+    def direction(self, bone: str) -> np.ndarray | None:
+        """The source bone's direction ``(F, 3)`` (start to end), or None where it has none."""
+        if bone not in self.source:
+            return None
+        d = self.source[bone][1] - self.source[bone][0]
+        return d if np.all(np.linalg.norm(d, axis=-1) > 1e-6) else None
+
+    def rest_direction(self, bone: str) -> np.ndarray:
+        """The rig bone's rest direction ``(3,)``."""
+        return self.rest[bone][1] - self.rest[bone][0]
+
+    def eased_planted(self, side: str) -> np.ndarray:
+        """``(F,)`` 1 on the frames the foot is planted, falling off over a tenth of a second."""
+        return eased(self.planted[side], max(1, int(round(0.1 / self.frame_time_s))))
+
+
+def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Reference, *, frame_time_s: float, scale_to_source: bool) -> RetargetInputs:
+    """The inputs of one clip's retarget."""
+    rest = rig_segments(rig)
+    ratio_spine = spine_ratio(rest)
+    source = bone_segments(mapping, pose.points, spine_ratio=ratio_spine)
+    rig_leg = sum(float(np.linalg.norm(rest[b][1] - rest[b][0])) for b in ("left_upper_leg", "left_lower_leg"))
+    ratio = rig_leg / max(reference.leg_m, 1e-9)
+    offsets = np.array([b.offset_m for b in rig.bones])
+    if scale_to_source:
+        offsets = offsets / ratio
+        rest = {b: (s / ratio, e / ratio) for b, (s, e) in rest.items()}
+        ratio = 1.0
+    feet = {side: planted(source[f"{side}_foot"][0], frame_time_s) for side in ("left", "right")}
+    return RetargetInputs(
+        rig=rig,
+        index={b.name: i for i, b in enumerate(rig.bones)},
+        rest=rest,
+        offsets=offsets,
+        ratio=ratio,
+        spine_ratio=ratio_spine,
+        source=source,
+        pose=pose,
+        mapping=mapping,
+        reference=reference,
+        frame_time_s=frame_time_s,
+        planted=feet,
+    )
+
+
+def eased(mask: np.ndarray, frames: int) -> np.ndarray:
+    """A 0/1 mask ``(F,)`` that is 1 where the mask is and falls off linearly over ``frames`` frames."""
+    out = mask.astype(float)
+    for k in range(1, frames + 1):
+        fade = 1.0 - k / (frames + 1)
+        out[k:] = np.maximum(out[k:], fade * mask[:-k])
+        out[:-k] = np.maximum(out[:-k], fade * mask[k:])
+    return out

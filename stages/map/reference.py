@@ -1,0 +1,224 @@
+"""The source's world pose, computed once per clip, and the frames the mapper takes as its standing
+reference instead of the skeleton's zero pose.
+
+A skeleton's zero pose (all local rotations identity) is a standing T-pose in some conventions
+and nothing of the kind in others: Character Creator's offsets are in each parent's bone frame, so
+its zero pose is folded; CesiumMan's is its Z-up bind pose; a file may rotate every joint's rest
+frame and bake the inverse into the motion. The world motion is what the take shows, so the mapper
+reads everything from it: the shape it recognises, the sides, the bone lengths and the standing
+pose it measures the hips' and feet's turns from, all come from frames of the clip.
+
+- :func:`leading_reference_frames`: how many frames at the start are a reference pose (a T-pose
+  held for one or more frames before the take jumps to its first real frame).
+- :func:`standing_frame`: the frame that stands the body up best: with a mapping, the spine most
+  upright, the legs straightest and both feet lowest; without one (to recognise the shape), the
+  frame the body is tallest in with two feet down: of its lowest tips, the lowest one and the
+  lowest one a foot's width away from it both near the floor.
+
+Shapes: ``F`` frames, ``P`` points (joints then end sites, as
+:func:`mocap.pipeline.kinematics.world_positions` gives them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.contact import PLANTED_HEIGHT_M, planted
+from mocap.pipeline.kinematics import end_site_positions, forward_kinematics, rest_pose
+from mocap.pipeline.motion import Motion
+from mocap.pipeline.skeleton import Skeleton
+
+from .geometry import axes_frame, bone_segments, hip_axes
+from .mapping import Mapping
+
+__all__ = ["SourcePose", "Reference", "source_pose", "leading_reference_frames", "standing_frame", "take_reference", "rest_reference", "clip_reference", "flat_frames"]
+
+#: A pose that moves less than this (m, root-relative, any point) from one frame to the next is held.
+_HELD_M = 0.01
+#: Planted frames enough to take a flat foot's line from.
+_FEW = 3
+#: The jump out of a held reference pose: at least this far (m) ...
+_JUMP_M = 0.10
+#: ... and this many times the clip's own largest steps (99th percentile).
+_JUMP_RATIO = 8.0
+
+
+@dataclass(frozen=True)
+class SourcePose:
+    """A clip's world pose on every frame.
+
+    Attributes:
+        points: ``(F, P, 3)`` joint then end-site positions (m).
+        rotations: ``(F, J, 4)`` joint world rotations (w, x, y, z).
+    """
+
+    points: np.ndarray
+    rotations: np.ndarray
+
+    def frames(self, start: int) -> SourcePose:
+        return SourcePose(points=self.points[start:], rotations=self.rotations[start:])
+
+
+def source_pose(motion: Motion) -> SourcePose:
+    """The clip's world pose (one forward kinematics pass, shared by every step of the mapper)."""
+    positions, rotations = forward_kinematics(motion)
+    points = np.concatenate((positions, end_site_positions(motion.skeleton, positions, rotations)), axis=1)
+    return SourcePose(points=points, rotations=rotations)
+
+
+def leading_reference_frames(points: np.ndarray) -> int:
+    """How many frames at the start hold a reference pose before the take jumps to its first real
+    frame (0 when it does not): a run of frames that stay within 1 cm of the first (the pose, not
+    where it is), then a step of at least 10 cm and eight times the clip's largest other steps."""
+    frames = len(points)
+    if frames < 10:
+        return 0
+    pose = points - points[:, :1]
+    steps = np.linalg.norm(np.diff(pose, axis=0), axis=-1).max(axis=1)  # (F-1,)
+    held = 0
+    while held < frames - 2 and steps[held] < _HELD_M:
+        held += 1
+    jump = steps[held]
+    rest = np.delete(steps, held)
+    if jump > _JUMP_M and jump > _JUMP_RATIO * np.percentile(rest[held:], 99):
+        return held + 1
+    return 0
+
+
+def standing_frame(points: np.ndarray, mapping: Mapping | None = None, *, tips: np.ndarray | None = None) -> int:
+    """The frame that stands the body up best (see the module docstring). ``tips``: the indices of
+    the skeleton's tips (end sites and childless joints), where feet end, for the shape alone."""
+    if mapping is None:
+        height = np.ptp(points[..., 1], axis=1)
+        if tips is None or len(tips) < 2:
+            return int(np.argmax(height))
+        ends = points[:, tips]  # (F, T, 3)
+        lowest = np.argmin(ends[..., 1], axis=1)
+        first = np.take_along_axis(ends, lowest[:, None, None], axis=1)[:, 0]
+        apart = np.linalg.norm((ends - first[:, None])[..., [0, 2]], axis=-1) > 0.12 * height[:, None]
+        second = np.where(apart, ends[..., 1], np.inf).min(axis=1)
+        second = np.where(np.isfinite(second), second, first[:, 1] + height)
+        return int(np.argmax(height - 2.0 * (second - first[:, 1])))
+    hip, neck = mapping.start("hip"), mapping.start("neck")
+    spine = points[:, neck] - points[:, hip]
+    upright = spine[:, 1] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-9)
+    score = upright.copy()
+    for side in ("left", "right"):
+        thigh, ankle = mapping.start(f"{side}_upper_leg"), mapping.start(f"{side}_foot")
+        knee = mapping.start(f"{side}_lower_leg")
+        if thigh is None or ankle is None or knee is None:
+            continue
+        reach = np.linalg.norm(points[:, ankle] - points[:, thigh], axis=-1)
+        length = np.linalg.norm(points[:, knee] - points[:, thigh], axis=-1) + np.linalg.norm(points[:, ankle] - points[:, knee], axis=-1)
+        score += reach / np.maximum(length, 1e-9)  # 1 for a straight leg
+        height = points[:, ankle, 1]
+        span = max(float(np.ptp(height)), 1e-6)
+        score += 1.0 - (height - height.min()) / span  # 1 for the foot at its lowest
+    return int(np.argmax(score))
+
+
+@dataclass(frozen=True)
+class Reference:
+    """What the mapper measures the source's turns from, taken from its standing reference pose.
+
+    Attributes:
+        frame: where it was taken: the index of the clip's frame (in the clip as given, leading
+            reference frames included).
+        pelvis: ``(3, 3)`` the source's hip axes (up the spine, left across the thighs) in its hip
+            joint's own frame: the pelvis turns as the hip joint does from there.
+        feet: side -> ``(3,)`` the foot's line (ankle to toe) where it stands flat (over the frames
+            it does, or in the held reference pose), in the frame of the hip axes made level (up
+            the vertical, left the hips' left-right line made horizontal).
+        leg_m: the source's leg length (hip joint to knee to ankle, the mean of both), meters.
+        points: ``(P, 3)`` the source's points on the reference frame (m).
+        held: whether it is a held reference pose before the take (a T-pose), rather than a
+            frame of the take.
+    """
+
+    frame: int
+    pelvis: np.ndarray
+    feet: dict[str, np.ndarray]
+    leg_m: float
+    points: np.ndarray
+    held: bool = False
+
+    def to_json(self) -> dict[str, object]:
+        return {"frame": self.frame, "pelvis": np.round(self.pelvis, 12).tolist(),
+                "feet": {side: np.round(v, 12).tolist() for side, v in self.feet.items()}, "leg_m": round(self.leg_m, 12),
+                "points": np.round(self.points, 9).tolist(), "held": self.held}
+
+    @staticmethod
+    def from_json(data: dict[str, object]) -> Reference:
+        return Reference(frame=int(data["frame"]), pelvis=np.array(data["pelvis"], dtype=np.float64),  # type: ignore[arg-type]
+                         feet={str(k): np.array(v, dtype=np.float64) for k, v in dict(data["feet"]).items()},  # type: ignore[call-overload]
+                         leg_m=float(data["leg_m"]), points=np.array(data["points"], dtype=np.float64).reshape(-1, 3),  # type: ignore[arg-type]
+                         held=bool(data.get("held", False)))
+
+
+def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, frame_time_s: float) -> Reference:
+    """The reference of a clip whose world pose is ``pose`` (leading reference frames included,
+    ``leading`` of them): its last leading frame when it has some (a T-pose), else its best
+    standing frame among the others. A foot's flat line is the held pose's, else its mean over the
+    frames it stands flat (:func:`flat_frames`)."""
+    points = pose.points
+    frame = leading - 1 if leading else leading + standing_frame(points[leading:], mapping)
+    hip = mapping.start("hip")
+    up, left = hip_axes(mapping, points)
+    axes = axes_frame(up, left)  # (F, 3, 3)
+    hip_frame = rot.to_matrix(pose.rotations[:, hip])  # (F, 3, 3)
+    pelvis = hip_frame[frame].T @ axes[frame]
+    # A flat foot's line as it lies on the floor, turned with the hips about the vertical only: the
+    # rig stands it so under an upright pelvis and a vertical shin (a run's stance has the pelvis
+    # tipped 20 degrees forward; the foot's line in the pelvis' own axes would tip with it).
+    level = axes_frame(np.broadcast_to(np.array([0.0, 1.0, 0.0]), left.shape), left)
+    segments = bone_segments(mapping, points)
+    feet = {}
+    for side in ("left", "right"):
+        bone = f"{side}_foot"
+        if bone not in segments:
+            continue
+        start, end = segments[bone][0][leading:], segments[bone][1][leading:]
+        line = segments[bone][1] - segments[bone][0]  # (F, 3)
+        local = np.einsum("fji,fj->fi", level, line)  # in each frame's level hip axes
+        chosen = local[frame : frame + 1] if leading else local[leading:][flat_frames(start, end, frame_time_s)]
+        mean = chosen.mean(axis=0)
+        feet[side] = mean / max(float(np.linalg.norm(mean)), 1e-12)
+    at = bone_segments(mapping, points[frame])
+    legs = [sum(float(np.linalg.norm(at[b][1] - at[b][0])) for b in (f"{side}_upper_leg", f"{side}_lower_leg") if b in at) for side in ("left", "right")]
+    leg = 0.5 * (legs[0] + legs[1])
+    return Reference(frame=int(frame), pelvis=pelvis, feet=feet, leg_m=leg, points=points[frame].copy(), held=leading > 0)
+
+
+def rest_reference(skeleton: Skeleton, mapping: Mapping) -> Reference:
+    """The reference of a skeleton whose zero pose is the rig's rest pose (mocap's own rig,
+    ``rest_is_reference`` in its preset): that pose, held."""
+    positions, rotations = rest_pose(skeleton)
+    points = np.concatenate((positions, end_site_positions(skeleton, positions, rotations)), axis=0)
+    return take_reference(SourcePose(points=points[None], rotations=rotations[None]), mapping, leading=1, frame_time_s=1.0)
+
+
+def clip_reference(pose: SourcePose, mapping: Mapping, skeleton: Skeleton, *, leading: int = 0, frame_time_s: float) -> Reference:
+    """The reference of a clip: :func:`rest_reference` where the mapping says the zero pose is
+    the rig's, else :func:`take_reference`."""
+    if mapping.rest_is_reference:
+        return rest_reference(skeleton, mapping)
+    return take_reference(pose, mapping, leading=leading, frame_time_s=frame_time_s)
+
+
+def flat_frames(ankle: np.ndarray, toe: np.ndarray, frame_time_s: float) -> np.ndarray:
+    """The frames ``(K,)`` on which a foot stands flat, from its ankle and toe end ``(F, 3)``: the
+    frames it is planted (:func:`mocap.pipeline.contact.planted`) when there are a few; else (a
+    run's feet are never that slow) those its ankle and toe are both within
+    :data:`~mocap.pipeline.contact.PLANTED_HEIGHT_M` of their low heights (a heel strike or a
+    toe-off lifts one of them); else the one nearest to that."""
+    on = np.flatnonzero(planted(ankle, frame_time_s))
+    if on.size >= _FEW:
+        return on
+    low_ankle, low_toe = np.percentile(ankle[:, 1], 5.0), np.percentile(toe[:, 1], 5.0)
+    both = (ankle[:, 1] < low_ankle + PLANTED_HEIGHT_M) & (toe[:, 1] < low_toe + PLANTED_HEIGHT_M)
+    if both.any():
+        return np.flatnonzero(both)
+    return np.array([int(np.argmin(ankle[:, 1] - low_ankle + toe[:, 1] - low_toe))])
