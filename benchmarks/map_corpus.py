@@ -3,7 +3,8 @@
 For each clip of ../shared/data that maps (and the ones that are refused, with the reason): the
 preset, the bone direction error (mean, 95th percentile; mocap's own measure of the source against
 the rig motion), the rig bones clamped on more than 5 % of the frames, the stance sliding of the
-source's and the rig's ankles, the map stage's time and its real-time factor, and the import time
+source's and the rig's ankles, the map stage's time (the best of three runs, after one that loads
+the compiled kernels) and its real-time factor, and the import time
 beside it. With ``--track``, the track stage's time on the mapped clip too, and map's share of it.
 
 Ends with the distribution over the clips that mapped: how many, the median and the worst of the
@@ -28,6 +29,7 @@ from mocap.stages.map import MapConfig, MapStage
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 READABLE = (".bvh", ".fbx", ".glb", ".gltf")
+REPEATS = 3
 
 
 def main() -> None:
@@ -47,13 +49,16 @@ def main() -> None:
         read_s = time.perf_counter() - started
         for clip in clips:
             context = StageContext(clip=clip.name, input_path=path, warn=lambda _: None)
-            started = time.perf_counter()
             try:
-                out = stage.run({"source": clip}, MapConfig(), context)
+                out = stage.run({"source": clip}, MapConfig(), context)  # also loads the compiled kernels, once
             except MocapError as exc:
                 print(f"{clip.name[:48]:48s} refused: {' '.join(str(exc).split())[:110]}")
                 continue
-            map_s = time.perf_counter() - started
+            map_s = float("inf")
+            for _ in range(REPEATS):  # the best of a few: the machine is shared
+                started = time.perf_counter()
+                stage.run({"source": clip}, MapConfig(), context)
+                map_s = min(map_s, time.perf_counter() - started)
             report = out["mapping"].data
             errors = report["direction_error_deg"]
             clamped = {b: n for b, n in report["clamped_frames"].items() if n > 0.05 * out["rig"].num_frames}

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PLANTED_SPEED_M_S", "PLANTED_HEIGHT_M", "planted", "horizontal_speed"]
+__all__ = ["PLANTED_SPEED_M_S", "PLANTED_HEIGHT_M", "planted", "horizontal_speed", "percentile"]
 
 #: A planted ankle moves horizontally slower than this (m/s).
 PLANTED_SPEED_M_S = 0.15
@@ -32,9 +32,22 @@ def horizontal_speed(points: np.ndarray, frame_time_s: float, *, up_axis: int = 
     flat = [k for k in range(3) if k != up_axis]
     out = np.zeros(len(points))
     if len(points) > 1:
-        step = np.linalg.norm(np.diff(points[:, flat], axis=0), axis=1) / frame_time_s
-        out[1:], out[0] = step, step[0]
+        step = np.diff(points[:, flat], axis=0)
+        out[1:] = np.sqrt(np.einsum("fi,fi->f", step, step)) / frame_time_s
+        out[0] = out[1]
     return out
+
+
+def percentile(values: np.ndarray, q: float) -> float:
+    """``np.percentile(values, q)`` (linear interpolation) of values ``(F,)``, by partial sorting."""
+    n = len(values)
+    at = q / 100.0 * (n - 1)
+    lo = int(np.floor(at))
+    hi = min(lo + 1, n - 1)
+    part = np.partition(values, (lo, hi))
+    a, b, t = float(part[lo]), float(part[hi]), at - lo
+    diff = b - a
+    return b - diff * (1.0 - t) if t >= 0.5 else a + diff * t
 
 
 def planted(ankle: np.ndarray, frame_time_s: float, *, up_axis: int = 1) -> np.ndarray:
@@ -42,5 +55,5 @@ def planted(ankle: np.ndarray, frame_time_s: float, *, up_axis: int = 1) -> np.n
     if len(ankle) == 0:
         return np.zeros(0, dtype=bool)
     height = ankle[:, up_axis]
-    low = np.percentile(height, 5.0)
+    low = percentile(height, 5.0)
     return (horizontal_speed(ankle, frame_time_s, up_axis=up_axis) < PLANTED_SPEED_M_S) & (height < low + PLANTED_HEIGHT_M)

@@ -1,14 +1,8 @@
-"""Forward kinematics, vectorised over frames and over the joints of each depth of the tree:
-world positions and rotations of every joint.
-
-A skeleton's joints are grouped by depth (the root 0, its children 1, ...); each depth is one
-vectorised step over every frame and every joint of that depth, so a 100-joint skeleton that is
-15 joints deep costs 15 steps, not 100.
+"""Forward kinematics: world positions and rotations of every joint, compiled over frames and joints
+(:func:`mocap.pipeline.kernels.forward_kinematics_kernel`).
 """
 
 from __future__ import annotations
-
-import functools
 
 import numpy as np
 
@@ -19,43 +13,24 @@ from .motion import Motion
 from .rotations import FloatArray
 from .skeleton import Skeleton
 
-__all__ = ["forward_kinematics", "depth_levels", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices", "transforms", "bind_matrices"]
+__all__ = ["forward_kinematics", "world_points", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices", "transforms", "bind_matrices"]
 
 
-@functools.lru_cache(maxsize=256)
-def depth_levels(parents: tuple[int, ...]) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """The joints of each depth and their parents, root depth first (parents come before
-    children, as :class:`~mocap.pipeline.skeleton.Skeleton` keeps them)."""
-    depth: list[int] = []
-    for p in parents:
-        depth.append(0 if p < 0 else depth[p] + 1)
-    levels = []
-    for d in range(max(depth, default=-1) + 1):
-        joints = np.array([j for j, k in enumerate(depth) if k == d], dtype=np.intp)
-        levels.append((joints, np.array([parents[j] for j in joints], dtype=np.intp)))
-    return tuple(levels)
-
-
-def _chain(
-    parents: tuple[int, ...], local_rot: FloatArray, local_pos: FloatArray
-) -> tuple[FloatArray, FloatArray]:
+def _chain(parents: tuple[int, ...], local_rot: FloatArray, local_pos: FloatArray) -> tuple[FloatArray, FloatArray]:
     """World (positions, rotations) from local ones; leading axes are broadcast, joints on axis -2."""
+    from .kernels import forward_kinematics_kernel
+
     local_rot = np.asarray(local_rot, dtype=np.float64)
     local_pos = np.asarray(local_pos, dtype=np.float64)
     shape = np.broadcast_shapes(local_rot.shape[:-1], local_pos.shape[:-1])
-    world_pos = np.empty(shape + (3,))
-    world_rot = np.empty(shape + (4,))
-    local_rot = np.broadcast_to(local_rot, shape + (4,))
-    local_pos = np.broadcast_to(local_pos, shape + (3,))
-    for depth, (joints, ups) in enumerate(depth_levels(tuple(parents))):
-        if depth == 0:
-            world_rot[..., joints, :] = local_rot[..., joints, :]
-            world_pos[..., joints, :] = local_pos[..., joints, :]
-            continue
-        parent_rot = world_rot[..., ups, :]
-        world_rot[..., joints, :] = rot.multiply(parent_rot, local_rot[..., joints, :])
-        world_pos[..., joints, :] = world_pos[..., ups, :] + rot.rotate(parent_rot, local_pos[..., joints, :])
-    return world_pos, world_rot
+    joints = shape[-1]
+    rows = int(np.prod(shape[:-1], dtype=np.int64))
+    rotations = np.ascontiguousarray(np.broadcast_to(local_rot, shape + (4,))).reshape(rows, joints, 4)
+    translations = np.ascontiguousarray(np.broadcast_to(local_pos, shape + (3,))).reshape(rows, joints, 3)
+    world_pos = np.empty((rows, joints, 3))
+    world_rot = np.empty((rows, joints, 4))
+    forward_kinematics_kernel(np.asarray(parents, dtype=np.int64), rotations, translations, world_pos, world_rot)
+    return world_pos.reshape(shape + (3,)), world_rot.reshape(shape + (4,))
 
 
 def forward_kinematics(motion: Motion) -> tuple[FloatArray, FloatArray]:
@@ -65,8 +40,17 @@ def forward_kinematics(motion: Motion) -> tuple[FloatArray, FloatArray]:
 
 def world_positions(motion: Motion) -> FloatArray:
     """World joint positions ``(F, J, 3)`` followed by end sites: ``(F, J + E, 3)``."""
+    return world_points(motion)[0]
+
+
+def world_points(motion: Motion) -> tuple[FloatArray, FloatArray]:
+    """World points ``(F, J + E, 3)`` (joints then end sites) and joint rotations ``(F, J, 4)``."""
     pos, wrot = forward_kinematics(motion)
-    return np.concatenate((pos, end_site_positions(motion.skeleton, pos, wrot)), axis=1)
+    skeleton = motion.skeleton
+    points = np.empty((pos.shape[0], skeleton.num_joints + len(skeleton.end_site_parents), 3))
+    points[:, : skeleton.num_joints] = pos
+    points[:, skeleton.num_joints :] = end_site_positions(skeleton, pos, wrot)
+    return points, wrot
 
 
 def skinned_vertices(motion: Motion) -> FloatArray:
@@ -101,5 +85,14 @@ def rest_pose(skeleton: Skeleton) -> tuple[FloatArray, FloatArray]:
 
 def end_site_positions(skeleton: Skeleton, world_pos: FloatArray, world_rot: FloatArray) -> FloatArray:
     """World end-site positions ``(..., E, 3)`` from world joint positions and rotations."""
-    idx = list(skeleton.end_site_parents)
-    return world_pos[..., idx, :] + rot.rotate(world_rot[..., idx, :], np.asarray(skeleton.end_site_offsets_m))
+    from .kernels import end_sites_kernel
+
+    world_pos = np.asarray(world_pos, dtype=np.float64)
+    shape = world_pos.shape[:-2]
+    rows = int(np.prod(shape, dtype=np.int64))
+    sites = len(skeleton.end_site_parents)
+    out = np.empty((rows, sites, 3))
+    if sites:
+        end_sites_kernel(np.ascontiguousarray(world_pos).reshape(rows, -1, 3), np.ascontiguousarray(world_rot, dtype=np.float64).reshape(rows, -1, 4),
+                         np.asarray(skeleton.end_site_parents, dtype=np.int64), np.ascontiguousarray(skeleton.end_site_offsets_m, dtype=np.float64), out)
+    return out.reshape(shape + (sites, 3))

@@ -20,6 +20,7 @@ import numpy as np
 from .assets import Asset, packaged
 from .conventions import RIG_BONES, RIG_PARENTS
 from .errors import ConfigError
+from .memo import per_object
 from .skeleton import Skeleton
 
 __all__ = ["Dof", "Shape", "Control", "Bone", "Rig", "load_rig", "rig_presets", "rig_assets"]
@@ -93,16 +94,22 @@ class Rig:
         raise ConfigError(f"Invalid bone name {name!r}. Valid names: {[b.name for b in self.bones]}")
 
     def skeleton(self) -> Skeleton:
-        """The rig's rest skeleton (T-pose), bones in :data:`RIG_BONES` order."""
-        index = {b.name: i for i, b in enumerate(self.bones)}
-        sites = [(index[b.name], b.end_m) for b in self.bones if b.end_m is not None]
-        return Skeleton(
-            names=tuple(b.name for b in self.bones),
-            parents=tuple(-1 if b.parent is None else index[b.parent] for b in self.bones),
-            offsets_m=np.array([b.offset_m for b in self.bones]),
-            end_site_parents=tuple(i for i, _ in sites),
-            end_site_offsets_m=np.array([s for _, s in sites]).reshape(-1, 3),
-        )
+        """The rig's rest skeleton (T-pose), bones in :data:`RIG_BONES` order (built once per rig)."""
+        return _rest_skeleton(self)
+
+
+
+@per_object()
+def _rest_skeleton(rig: Rig) -> Skeleton:
+    index = {b.name: i for i, b in enumerate(rig.bones)}
+    sites = [(index[b.name], b.end_m) for b in rig.bones if b.end_m is not None]
+    return Skeleton(
+        names=tuple(b.name for b in rig.bones),
+        parents=tuple(-1 if b.parent is None else index[b.parent] for b in rig.bones),
+        offsets_m=np.array([b.offset_m for b in rig.bones]),
+        end_site_parents=tuple(i for i, _ in sites),
+        end_site_offsets_m=np.array([s for _, s in sites]).reshape(-1, 3),
+    )
 
 
 def rig_presets() -> list[str]:

@@ -72,6 +72,7 @@ class Skeleton:
     end_site_parents: tuple[int, ...] = ()
     end_site_offsets_m: FloatArray | None = None
     _index: dict[str, int] = field(init=False, repr=False, compare=False)
+    _children: tuple[tuple[int, ...], ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         names = tuple(str(n) for n in self.names)
@@ -130,6 +131,11 @@ class Skeleton:
         object.__setattr__(self, "end_site_parents", site_parents)
         object.__setattr__(self, "end_site_offsets_m", sites)
         object.__setattr__(self, "_index", index)
+        kids: list[list[int]] = [[] for _ in self.names]
+        for i, p in enumerate(self.parents):
+            if p >= 0:
+                kids[p].append(i)
+        object.__setattr__(self, "_children", tuple(tuple(k) for k in kids))
 
     @property
     def num_joints(self) -> int:
@@ -144,7 +150,9 @@ class Skeleton:
 
     def children(self, joint: int) -> tuple[int, ...]:
         """Indices of the direct children of ``joint``."""
-        return tuple(i for i, p in enumerate(self.parents) if p == joint)
+        if 0 <= joint < len(self._children):
+            return self._children[joint]
+        return tuple(i for i, p in enumerate(self.parents) if p == joint)  # -1: the roots
 
     def end_sites_of(self, joint: int) -> tuple[int, ...]:
         """Indices into the end-site arrays of the end sites carried by ``joint``."""

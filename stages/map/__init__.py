@@ -19,19 +19,34 @@ from typing import Any, Literal
 import numpy as np
 
 from mocap.pipeline.artifacts import Report
+from mocap.pipeline.assets import Asset, packaged
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, MocapError, StageError
 from mocap.pipeline.motion import Motion
-from mocap.pipeline.assets import Asset, packaged
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
 
-from .mapping import Mapping, best_preset, load_preset, mapping_toml, nearest_preset_hint, preset_names, resolve
 from .back import to_source
-from .mapping import finish
+from .geometry import bone_segments
+from .mapping import (
+    Mapping,
+    best_preset,
+    finish,
+    load_preset,
+    mapping_toml,
+    nearest_preset_hint,
+    preset_names,
+    resolve,
+)
 from .measures import mapping_measures
-from .reference import Reference, clip_reference, leading_reference_frames, source_pose, standing_frame
+from .reference import (
+    Reference,
+    clip_reference,
+    leading_reference_frames,
+    source_pose,
+    standing_frame,
+)
 from .retarget import retarget
 from .topology import NotHumanoid, map_by_topology
 
@@ -118,8 +133,10 @@ class MapStage(Stage):
             source = source.frames(dropped)
         rig = load_rig(config.rig)
         mapping, scores = detect_mapping(source.skeleton, config, points=pose.points)
-        reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=float(source.frame_time_s))
-        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference)
+        segments = bone_segments(mapping, whole.points)  # every step below reads these
+        reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=float(source.frame_time_s), segments=segments)
+        segments = {bone: (s[dropped:], e[dropped:]) for bone, (s, e) in segments.items()}
+        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference, segments=segments)
         names = source.skeleton.names
         report: dict[str, Any] = {
             "preset": mapping.preset,
@@ -132,7 +149,7 @@ class MapStage(Stage):
             "rig": config.rig,
             "scale_mode": config.scale,
             "scale": round(result.scale, 6),
-            **mapping_measures(source, mapping, result.motion, rig, source_points=pose.points),
+            **mapping_measures(source, mapping, result.motion, rig, source_points=pose.points, planted=result.planted, source_segments=segments),
         }
         if scores:
             report["preset_scores"] = scores

@@ -11,18 +11,32 @@ lower and upper spine do from the neutral pose, where both lie along its hips-to
 hand as the source's does from where it lies along its forearm; a foot stands flat where the
 source's stands flat.
 
+The clip's constants (rest frames, neutral turns) are worked out with NumPy; the frames are aimed
+one by one in compiled code (:func:`_aim_frames`).
+
 Shapes: ``F`` frames, ``B`` rig bones; world rotations ``(F, B, 3, 3)``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from mocap.pipeline import rotations as rot
+from mocap.pipeline import kernels as k
+from mocap.pipeline.memo import per_object
+from mocap.pipeline.rig import Rig
 
-from .geometry import axes_frame, bend_reference, bone_segments, neutral_turn, swing, unit
+from .geometry import (
+    axes_frame,
+    bend_reference,
+    bone_segments,
+    neutral_turn,
+    rig_segments,
+    unit,
+)
 from .inputs import RetargetInputs
 
 __all__ = ["Aims", "aim_bones", "LIMBS", "TIPS"]
@@ -38,7 +52,7 @@ LIMBS = (
 TIPS = {"left_lower_arm": "left_hand", "right_lower_arm": "right_hand", "left_lower_leg": "left_foot", "right_lower_leg": "right_foot"}
 _TRUNK = ("hip", "hip_to_torso", "torso", "neck", "left_shoulder", "right_shoulder")
 #: A limb bent less than this (its sine) says little about its bend plane.
-_WEAK_BEND = np.sin(np.radians(12.0))
+_WEAK_BEND = math.sin(math.radians(12.0))
 
 
 @dataclass(frozen=True)
@@ -47,36 +61,17 @@ class Aims:
 
     Attributes:
         world: ``(F, B, 3, 3)`` each bone's world rotation.
-        normals: limb's upper bone -> ``(F, 3)`` the limb's bend-plane normal.
+        normals: ``(F, 4, 3)`` each limb's bend-plane normal, in :data:`LIMBS`' order.
         hip_rest_axes: ``(3, 3)`` the rig's hip axes at rest (up the spine, left across the hips).
+        rest_frames: ``(B, 3, 3)`` each bone's rest direction and secondary at rest, as a frame.
+        n_rest: ``(4, 3)`` each limb's bend-plane normal at rest.
     """
 
     world: np.ndarray
-    normals: dict[str, np.ndarray]
+    normals: np.ndarray
     hip_rest_axes: np.ndarray
-
-
-def aim_bones(inputs: RetargetInputs) -> Aims:
-    """Every rig bone's aimed world rotation (see the module docstring)."""
-    world = np.empty((inputs.frames, len(inputs.index), 3, 3))
-    hip_rest_axes = _aim_trunk(inputs, world)
-    normals = _aim_limbs(inputs, world, hip_rest_axes)
-    return Aims(world=world, normals=normals, hip_rest_axes=hip_rest_axes)
-
-
-def _place(inputs: RetargetInputs, world: np.ndarray, bone: str, sec_src: np.ndarray, sec_rest: np.ndarray, *,
-           rest_vector: np.ndarray | None = None, turn: np.ndarray | None = None) -> None:
-    """Aim ``bone`` along its source direction, twisted by ``sec_src`` as the rest pose is by
-    ``sec_rest``; ``turn`` ``(3, 3)``: taken out in the bone's frame (a neutral pose's)."""
-    i = inputs.index[bone]
-    parent = inputs.rig.bones[i].parent
-    d = inputs.direction(bone)
-    if d is None:  # nothing to follow: rigid with the parent
-        world[:, i] = world[:, inputs.index[parent]] if parent else np.eye(3)
-        return
-    rest_frame = axes_frame(inputs.rest_direction(bone) if rest_vector is None else rest_vector, sec_rest)
-    frame = axes_frame(d, sec_src)
-    world[:, i] = (frame if turn is None else frame @ turn) @ rest_frame.T
+    rest_frames: np.ndarray
+    n_rest: np.ndarray
 
 
 def _neutral_points(inputs: RetargetInputs) -> np.ndarray:
@@ -86,84 +81,203 @@ def _neutral_points(inputs: RetargetInputs) -> np.ndarray:
     return inputs.reference.points[None] if inputs.reference.held else inputs.pose.points
 
 
-def _aim_trunk(inputs: RetargetInputs, world: np.ndarray) -> np.ndarray:
-    """Phase 1: the pelvis, spine, neck and clavicles. Returns the rig's hip axes at rest."""
-    src, rest, mapping = inputs.source, inputs.rest, inputs.mapping
-    points = inputs.pose.points
+@dataclass(frozen=True)
+class _RigFrames:
+    """What the aims need of a rig, worked out once per rig: each bone's rest frame (its rest
+    direction twisted by its secondary at rest; the feet's are the clip's), the limbs' bend
+    normals at rest, the hip axes at rest, the parents, the rest directions and the trunk's,
+    sides' and limbs' bone indices."""
 
-    def side_line(a: str, b: str) -> tuple[np.ndarray, np.ndarray]:
-        return src[a][0] - src[b][0], rest[a][0] - rest[b][0]
+    rest_frames: np.ndarray
+    n_rest: np.ndarray
+    hip_rest_axes: np.ndarray
+    parents: np.ndarray
+    rest_dirs: np.ndarray
+    trunk: np.ndarray
+    sides: np.ndarray
+    limbs: np.ndarray
 
-    hips_left = side_line("left_upper_leg", "right_upper_leg")
-    arms_left = side_line("left_upper_arm", "right_upper_arm")
-    trunk_left = (unit(hips_left[0]) + unit(arms_left[0]), unit(hips_left[1]) + unit(arms_left[1]))
-    hip_at, neck_at = mapping.start("hip"), mapping.start("neck")
-    spine_up = (points[:, neck_at] - points[:, hip_at], rest["neck"][0] - rest["hip"][0])
-    secondary = {"hip": hips_left, "hip_to_torso": trunk_left, "torso": arms_left, "neck": arms_left,
-                 "left_shoulder": spine_up, "right_shoulder": spine_up}
-    for bone in _TRUNK:
-        _place(inputs, world, bone, *secondary[bone])
+
+@per_object()
+def _rig_frames(rig: Rig) -> _RigFrames:
+    index = {b.name: i for i, b in enumerate(rig.bones)}
+    rest = rig_segments(rig)
+    bones = len(rig.bones)
+
+    def direction(bone: str) -> np.ndarray:
+        return rest[bone][1] - rest[bone][0]
+
+    hips_rest = rest["left_upper_leg"][0] - rest["right_upper_leg"][0]
+    arms_rest = rest["left_upper_arm"][0] - rest["right_upper_arm"][0]
+    spine_rest = rest["neck"][0] - rest["hip"][0]
+    secondary_rest = {"hip": hips_rest, "hip_to_torso": unit(hips_rest) + unit(arms_rest), "torso": arms_rest, "neck": arms_rest,
+                      "left_shoulder": spine_rest, "right_shoulder": spine_rest}
+    rest_frames = np.tile(np.eye(3), (bones, 1, 1))
+    for bone, sec in secondary_rest.items():
+        rest_frames[index[bone]] = axes_frame(direction(bone), sec)
+    n_rest = np.zeros((4, 3))
+    for n, (upper, lower) in enumerate(LIMBS):
+        n_rest[n] = bend_reference(rig, rest, upper, lower)
+        for bone in (upper, lower, TIPS[lower]):
+            rest_frames[index[bone]] = axes_frame(direction(bone), n_rest[n])
+    return _RigFrames(
+        rest_frames=rest_frames,
+        n_rest=n_rest,
+        hip_rest_axes=axes_frame(direction("hip"), hips_rest),
+        parents=np.array([-1 if b.parent is None else index[b.parent] for b in rig.bones], dtype=np.int64),
+        rest_dirs=np.array([direction(b.name) if b.name in rest else np.zeros(3) for b in rig.bones]),
+        trunk=np.array([index[b] for b in _TRUNK], dtype=np.int64),
+        sides=np.array([index[b] for b in ("left_upper_leg", "right_upper_leg", "left_upper_arm", "right_upper_arm")], dtype=np.int64),
+        limbs=np.array([[index[u], index[l], index[TIPS[l]]] for u, l in LIMBS], dtype=np.int64),
+    )
+
+
+def aim_bones(inputs: RetargetInputs) -> Aims:
+    """Every rig bone's aimed world rotation (see the module docstring)."""
+    index, rig = inputs.index, inputs.rig
+    bones = len(index)
+    mapping = inputs.mapping
+    frames = _rig_frames(rig)
+    hip_rest_axes = frames.hip_rest_axes
+    rest_frames = frames.rest_frames.copy()
+    for n, side in ((2, "left"), (3, "right")):
+        if side in inputs.reference.feet:
+            # A foot matches the source's flat foot line, not the rig's: the rig's runs to the sole
+            # under the toes, a source's to its toe joint or tip (higher), and matching those would
+            # stand the rig on its heels. Both stand flat there, so this keeps the soles flat.
+            rest_frames[frames.limbs[n, 2]] = axes_frame(hip_rest_axes @ inputs.reference.feet[side], frames.n_rest[n])
+    turns = np.tile(np.eye(3), (bones, 1, 1))
+    base = _neutral_points(inputs)
+    at = bone_segments(mapping, base, spine_ratio=inputs.spine_ratio) if inputs.reference.held else inputs.source
     # The two spine bones turn as the source's lower and upper spine do from the neutral pose,
     # where both lie along its hips-to-neck line: a spine that is curved when standing (Character
     # Creator's, 24 degrees between its lumbar and thoracic parts) stands the rig's up straight
     # there instead of bending its chest past the limits on every frame.
-    base = _neutral_points(inputs)
-    at = bone_segments(mapping, base, spine_ratio=inputs.spine_ratio)
-    at_left = {bone: unit(at[f"left_{part}"][0] - at[f"right_{part}"][0]) for bone, part in (("hips", "upper_leg"), ("arms", "upper_arm"))}
-    at_secondary = {"hip_to_torso": at_left["hips"] + at_left["arms"], "torso": at_left["arms"]}
-    chord = base[:, neck_at] - base[:, hip_at]
-    for bone in ("hip_to_torso", "torso"):
-        turn = neutral_turn(at[bone][1] - at[bone][0], chord, at_secondary[bone]) if bone in at else None
-        _place(inputs, world, bone, *secondary[bone], turn=turn)
-    # The pelvis turns as the source's hips joint does from the standing reference (the hips-to-
-    # chest line would add the lumbar spine's bend to it), from the reference's hip axes.
-    rig_axes = axes_frame(inputs.rest_direction("hip"), hips_left[1])
-    hip_joint = mapping.start("hip")
-    world[:, inputs.index["hip"]] = rot.to_matrix(inputs.pose.rotations[:, hip_joint]) @ inputs.reference.pelvis @ rig_axes.T
-    return rig_axes
-
-
-def _aim_limbs(inputs: RetargetInputs, world: np.ndarray, hip_rest_axes: np.ndarray) -> dict[str, np.ndarray]:
-    """Phase 2: arms, legs, hands and feet, in their bend planes. Returns the bend-plane normals."""
-    rig, index = inputs.rig, inputs.index
-    base = _neutral_points(inputs)
-    at = bone_segments(inputs.mapping, base)
-    chord = base[:, inputs.mapping.start("neck")] - base[:, inputs.mapping.start("hip")]
-    normals: dict[str, np.ndarray] = {}
-    for upper, lower in LIMBS:
-        n_rest = bend_reference(rig, inputs.rest, upper, lower)
-        parent = world[:, index[rig.bone(upper).parent or "hip"]]
-        u, l = inputs.direction(upper), inputs.direction(lower)
-        guess = parent @ n_rest
-        if u is not None:
-            # A nearly straight source limb says little about its bend plane: it keeps the one the
-            # rig's limb would have if its upper bone swung straight from the rest pose.
-            guess = swing(parent @ inputs.rest_direction(upper), u, guess)
-            guess = guess - np.sum(guess * unit(u), axis=-1, keepdims=True) * unit(u)
-            if l is not None:
-                bend = np.cross(unit(u), unit(l))
-                w = np.clip(np.linalg.norm(bend, axis=-1, keepdims=True) / _WEAK_BEND, 0.0, 1.0)
-                guess = w * unit(bend) + (1.0 - w) * unit(guess)
-        normals[upper] = unit(guess)
-        _place(inputs, world, upper, normals[upper], n_rest)
-        _place(inputs, world, lower, normals[upper], n_rest)
+    at_left = {part: unit(at[f"left_{part}"][0] - at[f"right_{part}"][0]) for part in ("upper_leg", "upper_arm")}
+    chord = base[:, mapping.start("neck")] - base[:, mapping.start("hip")]
+    for bone, sec in (("hip_to_torso", at_left["upper_leg"] + at_left["upper_arm"]), ("torso", at_left["upper_arm"])):
+        if bone in at:
+            turns[index[bone]] = neutral_turn(at[bone][1] - at[bone][0], chord, sec)
+    # A hand turns as the source's does from the neutral pose, where it lies along its forearm: a
+    # source whose palm line sits 25 degrees off its forearm's on the mean (Character Creator's)
+    # bends the rig's wrist by what it bends from there. (The arms' segments are the same with the
+    # spine split or not.)
+    for upper, lower in LIMBS[:2]:
         tip = TIPS[lower]
-        side = tip.split("_")[0]
-        foot_rest = None
-        if tip.endswith("foot") and side in inputs.reference.feet:
-            # A foot matches the source's flat foot line, not the rig's: the rig's runs to the sole
-            # under the toes, a source's to its toe joint or tip (higher), and matching those would
-            # stand the rig on its heels. Both stand flat there, so this keeps the soles flat.
-            foot_rest = hip_rest_axes @ inputs.reference.feet[side]
-        hand_turn = None
-        if tip.endswith("hand") and all(b in at for b in (tip, lower, upper)):
-            # A hand turns as the source's does from the neutral pose, where it lies along its
-            # forearm: a source whose palm line sits 25 degrees off its forearm's on the mean
-            # (Character Creator's) bends the rig's wrist by what it bends from there.
+        if all(b in at for b in (tip, lower, upper)):
             along, hand, arm = (at[b][1] - at[b][0] for b in (lower, tip, upper))
             plane = np.cross(arm, along)
             weak = np.linalg.norm(plane, axis=-1) < 0.2 * np.linalg.norm(along, axis=-1) * np.linalg.norm(arm, axis=-1)
             plane = np.where(weak[:, None], np.cross(along, chord), plane)
-            hand_turn = neutral_turn(hand, along, plane)
-        _place(inputs, world, tip, normals[upper], n_rest, rest_vector=foot_rest, turn=hand_turn)
-    return normals
+            turns[index[tip]] = neutral_turn(hand, along, plane)
+    # The pelvis turns as the source's hips joint does from the standing reference (the hips-to-
+    # chest line would add the lumbar spine's bend to it), from the reference's hip axes.
+    pelvis = inputs.reference.pelvis @ hip_rest_axes.T
+    points = inputs.pose.points
+    spine_up = np.ascontiguousarray(points[:, mapping.start("neck")] - points[:, mapping.start("hip")])
+    hip_rotation = np.ascontiguousarray(inputs.pose.rotations[:, mapping.start("hip")])
+    world = np.empty((inputs.frames, bones, 3, 3))
+    normals = np.empty((inputs.frames, 4, 3))
+    _aim_frames(inputs.starts, inputs.ends, inputs.has_direction, frames.parents, frames.trunk, frames.sides, frames.limbs, spine_up, hip_rotation,
+                pelvis, rest_frames, turns, frames.rest_dirs, frames.n_rest, world, normals)
+    return Aims(world=world, normals=normals, hip_rest_axes=hip_rest_axes, rest_frames=rest_frames, n_rest=frames.n_rest)
+
+
+@njit(cache=True, nogil=True)
+def _get_m(a, f, b):  # type: ignore[no-untyped-def]
+    """The matrix ``a[f, b]`` (``(3, 3)``, rows by columns) as its columns."""
+    return ((a[f, b, 0, 0], a[f, b, 1, 0], a[f, b, 2, 0]), (a[f, b, 0, 1], a[f, b, 1, 1], a[f, b, 2, 1]), (a[f, b, 0, 2], a[f, b, 1, 2], a[f, b, 2, 2]))
+
+
+@njit(cache=True, nogil=True)
+def _const_m(a, b):  # type: ignore[no-untyped-def]
+    return ((a[b, 0, 0], a[b, 1, 0], a[b, 2, 0]), (a[b, 0, 1], a[b, 1, 1], a[b, 2, 1]), (a[b, 0, 2], a[b, 1, 2], a[b, 2, 2]))
+
+
+@njit(cache=True, nogil=True)
+def _set_m(a, f, b, m):  # type: ignore[no-untyped-def]
+    for c in range(3):
+        for r in range(3):
+            a[f, b, r, c] = m[c][r]
+
+
+@njit(cache=True, nogil=True)
+def _vec(a, f, b):  # type: ignore[no-untyped-def]
+    return (a[f, b, 0], a[f, b, 1], a[f, b, 2])
+
+
+@njit(cache=True, nogil=True)
+def _swing(start, end, v):  # type: ignore[no-untyped-def]
+    """``v`` turned by the shortest rotation from direction ``start`` to ``end``, as geometry.swing."""
+    a, b = k.unit(start), k.unit(end)
+    axis = k.cross(a, b)
+    sin = k.norm(axis)
+    cos = k.dot(a, b)
+    kk = k.scale(axis, 1.0 / max(sin, 1e-12))
+    if sin < 1e-9 and cos < 0.0:
+        spare = (1.0, 0.0, 0.0) if abs(a[0]) < 0.9 else (0.0, 1.0, 0.0)
+        kk = k.unit(k.cross(a, spare))
+    return k.add(k.add(k.scale(v, cos), k.scale(k.cross(kk, v), sin)), k.scale(kk, k.dot(kk, v) * (1.0 - cos)))
+
+
+@njit(cache=True, nogil=True)
+def _place(world, f, b, parent, has_dir, start, end, secondary, rest_frames, turns, use_turn):  # type: ignore[no-untyped-def]
+    """Aim bone ``b`` on frame ``f`` along its source direction, twisted by ``secondary``; rigid
+    with its parent when it has no direction."""
+    if not has_dir[b]:
+        if parent >= 0:
+            for r in range(3):
+                for c in range(3):
+                    world[f, b, r, c] = world[f, parent, r, c]
+        else:
+            _set_m(world, f, b, ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
+        return
+    frame = k.axes_frame(k.sub(_vec(end, f, b), _vec(start, f, b)), secondary)
+    if use_turn:
+        frame = k.mm(frame, _const_m(turns, b))
+    _set_m(world, f, b, k.mmt(frame, _const_m(rest_frames, b)))
+
+
+@njit(cache=True, nogil=True)
+def _aim_frames(start, end, has_dir, parents, trunk, sides, limbs, spine_up, hip_rotation, pelvis, rest_frames, turns, rest_dirs, n_rest, world, normals):  # type: ignore[no-untyped-def]
+    """Aim every bone on every frame into ``world`` ``(F, B, 3, 3)`` and the limbs' bend normals
+    into ``normals`` ``(F, 4, 3)``. ``trunk``: hip, hip_to_torso, torso, neck, shoulders;
+    ``sides``: the left and right thighs and upper arms; ``limbs`` ``(4, 3)``: upper, lower, tip."""
+    frames = start.shape[0]
+    pelvis_m = ((pelvis[0, 0], pelvis[1, 0], pelvis[2, 0]), (pelvis[0, 1], pelvis[1, 1], pelvis[2, 1]), (pelvis[0, 2], pelvis[1, 2], pelvis[2, 2]))
+    for f in range(frames):
+        hips_left = k.sub(_vec(start, f, sides[0]), _vec(start, f, sides[1]))
+        arms_left = k.sub(_vec(start, f, sides[2]), _vec(start, f, sides[3]))
+        trunk_left = k.add(k.unit(hips_left), k.unit(arms_left))
+        up = (spine_up[f, 0], spine_up[f, 1], spine_up[f, 2])
+        secondary = (hips_left, trunk_left, arms_left, arms_left, up, up)
+        for n in range(6):
+            b = trunk[n]
+            _place(world, f, b, parents[b], has_dir, start, end, secondary[n], rest_frames, turns, False)
+        for n in (1, 2):  # the spine bones, from the neutral pose
+            b = trunk[n]
+            _place(world, f, b, parents[b], has_dir, start, end, secondary[n], rest_frames, turns, True)
+        q = (hip_rotation[f, 0], hip_rotation[f, 1], hip_rotation[f, 2], hip_rotation[f, 3])
+        _set_m(world, f, trunk[0], k.mm(k.q_to_m(q), pelvis_m))
+        for n in range(4):
+            upper, lower, tip = limbs[n, 0], limbs[n, 1], limbs[n, 2]
+            parent = _get_m(world, f, parents[upper])
+            nr = (n_rest[n, 0], n_rest[n, 1], n_rest[n, 2])
+            guess = k.mv(parent, nr)
+            if has_dir[upper]:
+                # A nearly straight source limb says little about its bend plane: it keeps the one the
+                # rig's limb would have if its upper bone swung straight from the rest pose.
+                u = k.sub(_vec(end, f, upper), _vec(start, f, upper))
+                uu = k.unit(u)
+                guess = _swing(k.mv(parent, (rest_dirs[upper, 0], rest_dirs[upper, 1], rest_dirs[upper, 2])), u, guess)
+                guess = k.sub(guess, k.scale(uu, k.dot(guess, uu)))
+                if has_dir[lower]:
+                    bend = k.cross(uu, k.unit(k.sub(_vec(end, f, lower), _vec(start, f, lower))))
+                    w = min(1.0, max(0.0, k.norm(bend) / _WEAK_BEND))
+                    guess = k.add(k.scale(k.unit(bend), w), k.scale(k.unit(guess), 1.0 - w))
+            normal = k.unit(guess)
+            for c in range(3):
+                normals[f, n, c] = normal[c]
+            _place(world, f, upper, parents[upper], has_dir, start, end, normal, rest_frames, turns, False)
+            _place(world, f, lower, parents[lower], has_dir, start, end, normal, rest_frames, turns, False)
+            _place(world, f, tip, parents[tip], has_dir, start, end, normal, rest_frames, turns, True)

@@ -33,20 +33,20 @@ def sole_height(rig: Rig, side: str, ankle: np.ndarray, foot_world: np.ndarray) 
     return ankle[:, 1] + corners[..., 1].min(axis=1)
 
 
-def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: dict[str, np.ndarray], joint_pos: np.ndarray, solved: np.ndarray) -> np.ndarray:
-    """The root ``(F, 3)`` moved so that planted feet reach their marks ``ankles`` (side ->
-    ``(F, 3)``) as well as the projected rig allows (``joint_pos`` ``(F, B, 3)``, world rotations
-    ``solved`` ``(F, B, 4)``), easing in and out over a tenth of a second, and lifted where a
-    sole is still below the floor."""
+def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, joint_pos: np.ndarray, solved: np.ndarray) -> np.ndarray:
+    """The root ``(F, 3)`` moved so that planted feet reach their marks ``ankles`` ``(F, 2, 3)``
+    (left, right) as well as the projected rig allows (``joint_pos`` ``(F, B, 3)``, world
+    rotations ``solved`` ``(F, B, 4)``), easing in and out over a tenth of a second, and lifted
+    where a sole is still below the floor."""
     frames = len(root)
     shift = np.zeros((frames, 3))
     weight_sum = np.zeros(frames)
     sole = np.full(frames, np.inf)
-    for side in ("left", "right"):
+    for n, side in enumerate(("left", "right")):
         foot = inputs.index[f"{side}_foot"]
         ankle = joint_pos[:, foot]
         weight = inputs.eased_planted(side)
-        miss = ankles[side] - ankle
+        miss = ankles[:, n] - ankle
         shift[:, [0, 2]] += weight[:, None] * miss[:, [0, 2]]
         weight_sum += weight
         sole = np.minimum(sole, sole_height(inputs.rig, side, ankle, rot.to_matrix(solved[:, foot])))

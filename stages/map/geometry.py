@@ -7,9 +7,14 @@ rotation matrices ``(..., 3, 3)`` whose columns are a frame's axes in the world.
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
+import numpy as np
+from numba import njit
+
+from mocap.pipeline import kernels
 from mocap.pipeline import rotations as rot
+from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
 from .mapping import Mapping
@@ -20,6 +25,7 @@ __all__ = [
     "angle",
     "axes_frame",
     "bone_segments",
+    "split_spine",
     "hip_axes",
     "rig_segments",
     "spine_ratio",
@@ -33,7 +39,8 @@ Segments = dict[str, tuple[np.ndarray, np.ndarray]]
 
 def unit(v: np.ndarray) -> np.ndarray:
     """``v`` ``(..., 3)`` scaled to unit length (zero vectors stay zero)."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    v = np.asarray(v, dtype=np.float64)
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
     return v / np.maximum(n, 1e-12)
 
 
@@ -44,16 +51,24 @@ def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def axes_frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` with columns (primary, secondary made orthogonal, their cross)."""
-    x = unit(primary)
-    z = np.cross(x, secondary)
-    weak = np.linalg.norm(z, axis=-1) < 1e-9  # secondary along primary: any perpendicular will do
-    if np.any(weak):
-        spare = np.where(np.abs(x[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-        z = np.where(weak[..., None], np.cross(x, spare), z)
-    z = unit(z)
-    y = np.cross(z, x)
-    return np.stack((x, y, z), axis=-1)
+    """Rotation matrices ``(..., 3, 3)`` with columns (primary, secondary made orthogonal, their
+    cross); a secondary along the primary gives any perpendicular (:func:`mocap.pipeline.kernels.axes_frame`)."""
+    primary, secondary = np.asarray(primary, dtype=np.float64), np.asarray(secondary, dtype=np.float64)
+    shape = np.broadcast_shapes(primary.shape, secondary.shape)
+    a = np.ascontiguousarray(np.broadcast_to(primary, shape)).reshape(-1, 3)
+    b = np.ascontiguousarray(np.broadcast_to(secondary, shape)).reshape(-1, 3)
+    out = np.empty((len(a), 3, 3))
+    _axes_frames(a, b, out)
+    return out.reshape(shape[:-1] + (3, 3))
+
+
+@njit(cache=True, nogil=True)
+def _axes_frames(primary, secondary, out):  # type: ignore[no-untyped-def]
+    for i in range(primary.shape[0]):
+        m = kernels.axes_frame((primary[i, 0], primary[i, 1], primary[i, 2]), (secondary[i, 0], secondary[i, 1], secondary[i, 2]))
+        for c in range(3):
+            for r in range(3):
+                out[i, r, c] = m[c][r]
 
 
 def bone_segments(mapping: Mapping, points: np.ndarray, *, spine_ratio: float | None = None) -> Segments:
@@ -64,45 +79,115 @@ def bone_segments(mapping: Mapping, points: np.ndarray, *, spine_ratio: float | 
     point that divides it in the rig's proportions: the rig's chest then lies on the source's
     spine, and its hips-to-neck line is the source's, whatever their joint counts and lengths.
     """
-    out = {}
+    bones, starts, ends, weights = _gather(mapping)
+    points = np.asarray(points, dtype=np.float64)
+    shape = points.shape[:-2]
+    flat = np.ascontiguousarray(points).reshape(-1, points.shape[-2], 3)
+    start = np.empty((len(flat), len(bones), 3))
+    end = np.empty((len(flat), len(bones), 3))
+    _gather_segments(flat, starts, ends, weights, start, end)
+    start, end = start.reshape(shape + (len(bones), 3)), end.reshape(shape + (len(bones), 3))
+    out = {bone: (start[..., i, :], end[..., i, :]) for i, bone in enumerate(bones)}
+    return out if spine_ratio is None else split_spine(mapping, points, out, spine_ratio)
+
+
+def split_spine(mapping: Mapping, points: np.ndarray, segments: Segments, spine_ratio: float) -> Segments:
+    """``segments`` (:func:`bone_segments` of ``points``) with the two spine bones split in the
+    rig's proportions (``spine_ratio``: its hip_to_torso length over its torso length)."""
     hip = mapping.start("hip")
+    if hip is None or "hip_to_torso" not in segments or "torso" not in segments:
+        return segments
+    inner = [j for bone in ("hip_to_torso", "torso") for j in mapping.chains.get(bone, ()) if j != hip]
+    polyline = np.concatenate((points[..., [hip, *inner], :], segments["torso"][1][..., None, :]), axis=-2)
+    split = _split_point(polyline, spine_ratio)
+    out = dict(segments)
+    out["hip_to_torso"] = (segments["hip_to_torso"][0], split)
+    out["torso"] = (split, segments["torso"][1])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _gather_segments(points, starts, ends, weights, start, end):  # type: ignore[no-untyped-def]
+    """Each bone's start point and the weighted mean of its end points, frame by frame."""
+    for f in range(points.shape[0]):
+        for b in range(starts.shape[0]):
+            for c in range(3):
+                start[f, b, c] = points[f, starts[b], c]
+                total = 0.0
+                for e in range(ends.shape[1]):
+                    if weights[b, e] != 0.0:
+                        total += points[f, ends[b, e], c] * weights[b, e]
+                end[f, b, c] = total
+
+
+@per_object(maxsize=64)
+def _gather(mapping: Mapping) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]:
+    """The mapped bones, their start points ``(B,)``, end points ``(B, E)`` and the weights
+    ``(B, E)`` that average those (each mapping's worked out once)."""
+    hip = mapping.start("hip")
+    bones, starts, ends = [], [], []
     for bone, end in mapping.ends.items():
         start = hip if bone == "hip_to_torso" else mapping.start(bone)
         if start is None:
             continue
-        out[bone] = (points[..., start, :], points[..., list(end), :].mean(axis=-2))
-    if spine_ratio is not None and hip is not None and "hip_to_torso" in out and "torso" in out:
-        inner = [j for bone in ("hip_to_torso", "torso") for j in mapping.chains.get(bone, ()) if j != hip]
-        polyline = np.concatenate((points[..., [hip, *inner], :], out["torso"][1][..., None, :]), axis=-2)
-        split = _split_point(polyline, spine_ratio)
-        out["hip_to_torso"] = (out["hip_to_torso"][0], split)
-        out["torso"] = (split, out["torso"][1])
-    return out
+        bones.append(bone)
+        starts.append(start)
+        ends.append(list(end))
+    width = max((len(e) for e in ends), default=1)
+    index = np.zeros((len(ends), width), dtype=np.intp)
+    weights = np.zeros((len(ends), width))
+    for i, end in enumerate(ends):
+        index[i, : len(end)] = end
+        weights[i, : len(end)] = 1.0 / len(end)
+    result = (tuple(bones), np.array(starts, dtype=np.intp), index, weights)
+    for array in result[1:]:
+        array.flags.writeable = False
+    return result
 
 
 def _split_point(polyline: np.ndarray, ratio: float) -> np.ndarray:
     """The point P ``(..., 3)`` on each polyline ``(..., K, 3)`` with |P - first| = ratio |last - P|."""
-    steps = np.linalg.norm(np.diff(polyline, axis=-2), axis=-1)  # (..., K-1)
-    along = np.concatenate((np.zeros(steps.shape[:-1] + (1,)), np.cumsum(steps, axis=-1)), axis=-1)
-    first, last = polyline[..., 0, :], polyline[..., -1, :]
+    shape = polyline.shape
+    flat = np.ascontiguousarray(polyline, dtype=np.float64).reshape(-1, shape[-2], 3)
+    out = np.empty((flat.shape[0], 3))
+    _split_points(flat, float(ratio), out)
+    return out.reshape(shape[:-2] + (3,))
 
-    def point(s: np.ndarray) -> np.ndarray:
-        k = np.clip(np.sum(along[..., 1:-1] < s[..., None], axis=-1), 0, steps.shape[-1] - 1)
-        a = np.take_along_axis(polyline, k[..., None, None], axis=-2)[..., 0, :]
-        b = np.take_along_axis(polyline, (k + 1)[..., None, None], axis=-2)[..., 0, :]
-        s0 = np.take_along_axis(along, k[..., None], axis=-1)[..., 0]
-        length = np.take_along_axis(steps, k[..., None], axis=-1)[..., 0]
-        u = np.clip((s - s0) / np.maximum(length, 1e-12), 0.0, 1.0)
-        return a + u[..., None] * (b - a)
 
-    low, high = np.zeros(along.shape[:-1]), along[..., -1].copy()
-    for _ in range(40):  # bisection: |P - first| - ratio |last - P| grows along the spine
-        mid = 0.5 * (low + high)
-        p = point(mid)
-        above = np.linalg.norm(p - first, axis=-1) > ratio * np.linalg.norm(last - p, axis=-1)
-        high = np.where(above, mid, high)
-        low = np.where(above, low, mid)
-    return point(0.5 * (low + high))
+@njit(cache=True, nogil=True)
+def _split_points(polylines, ratio, out):  # type: ignore[no-untyped-def]
+    """:func:`_split_point` of each polyline ``(N, K, 3)`` into ``out`` ``(N, 3)``: bisection on the
+    distance along it (|P - first| - ratio |last - P| grows along the spine)."""
+    n, count = polylines.shape[0], polylines.shape[1]
+    along = np.empty(count)
+    for i in range(n):
+        along[0] = 0.0
+        for j in range(1, count):
+            d0 = polylines[i, j, 0] - polylines[i, j - 1, 0]
+            d1 = polylines[i, j, 1] - polylines[i, j - 1, 1]
+            d2 = polylines[i, j, 2] - polylines[i, j - 1, 2]
+            along[j] = along[j - 1] + math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        low, high = 0.0, along[count - 1]
+        px = py = pz = 0.0
+        for step in range(41):
+            s = 0.5 * (low + high)
+            k = 0  # the segment the distance s falls in
+            while k < count - 2 and along[k + 1] < s:
+                k += 1
+            length = along[k + 1] - along[k]
+            u = min(1.0, max(0.0, (s - along[k]) / max(length, 1e-12)))
+            px = polylines[i, k, 0] + u * (polylines[i, k + 1, 0] - polylines[i, k, 0])
+            py = polylines[i, k, 1] + u * (polylines[i, k + 1, 1] - polylines[i, k, 1])
+            pz = polylines[i, k, 2] + u * (polylines[i, k + 1, 2] - polylines[i, k, 2])
+            if step == 40:
+                break
+            a0, a1, a2 = px - polylines[i, 0, 0], py - polylines[i, 0, 1], pz - polylines[i, 0, 2]
+            b0, b1, b2 = polylines[i, count - 1, 0] - px, polylines[i, count - 1, 1] - py, polylines[i, count - 1, 2] - pz
+            if math.sqrt(a0 * a0 + a1 * a1 + a2 * a2) > ratio * math.sqrt(b0 * b0 + b1 * b1 + b2 * b2):
+                high = s
+            else:
+                low = s
+        out[i, 0], out[i, 1], out[i, 2] = px, py, pz
 
 
 def hip_axes(mapping: Mapping, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -111,8 +196,10 @@ def hip_axes(mapping: Mapping, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return segments["hip"][1] - segments["hip"][0], segments["left_upper_leg"][0] - segments["right_upper_leg"][0]
 
 
+@per_object()
 def rig_segments(rig: Rig) -> Segments:
-    """Start and end points ``(3,)`` of the rig's bones in its rest pose (a T-pose)."""
+    """Start and end points ``(3,)`` of the rig's bones in its rest pose (a T-pose); read-only,
+    worked out once per rig."""
     skeleton = rig.skeleton()
     points = rest_points(skeleton)
     names = skeleton.names
@@ -129,7 +216,10 @@ def rig_segments(rig: Rig) -> Segments:
             end = points[sites[0]]
         else:
             continue
-        out[bone.name] = (points[i], end)
+        start, stop = points[i].copy(), end.copy()
+        start.setflags(write=False)
+        stop.setflags(write=False)
+        out[bone.name] = (start, stop)
     return out
 
 
@@ -140,7 +230,8 @@ def spine_ratio(rest: Segments) -> float:
 
 
 def bend_reference(rig: Rig, rest: Segments, upper: str, lower: str) -> np.ndarray:
-    """The rig's bend-plane normal ``(3,)`` of a limb at rest: the lower bone's hinge, bent half-way."""
+    """The rig's bend-plane normal ``(3,)`` of a limb at rest (``rest``: its rest segments, at any
+    scale): the lower bone's hinge, bent half-way."""
     dof = rig.bone(lower).dofs[0]
     u = rest[upper][1] - rest[upper][0]
     l_rest = rest[lower][1] - rest[lower][0]

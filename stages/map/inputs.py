@@ -14,7 +14,7 @@ import numpy as np
 from mocap.pipeline.contact import planted
 from mocap.pipeline.rig import Rig
 
-from .geometry import Segments, bone_segments, rig_segments, spine_ratio
+from .geometry import Segments, bone_segments, rig_segments, spine_ratio, split_spine
 from .mapping import Mapping
 from .reference import Reference, SourcePose
 
@@ -40,6 +40,8 @@ class RetargetInputs:
         frame_time_s: seconds per frame.
         planted: side -> ``(F,)`` the frames its source foot is planted
             (:func:`mocap.pipeline.contact.planted`).
+        starts, ends: ``(F, B, 3)`` the source segments by rig bone index (zeros where unmapped).
+        has_direction: ``(B,)`` whether the rig bone has a source direction on every frame.
     """
 
     rig: Rig
@@ -54,17 +56,19 @@ class RetargetInputs:
     reference: Reference
     frame_time_s: float
     planted: dict[str, np.ndarray]
+    starts: np.ndarray
+    ends: np.ndarray
+    has_direction: np.ndarray
 
     @property
     def frames(self) -> int:
         return int(self.pose.points.shape[0])
 
     def direction(self, bone: str) -> np.ndarray | None:
-        """The source bone's direction ``(F, 3)`` (start to end), or None where it has none."""
-        if bone not in self.source:
-            return None
-        d = self.source[bone][1] - self.source[bone][0]
-        return d if np.all(np.linalg.norm(d, axis=-1) > 1e-6) else None
+        """The source bone's direction ``(F, 3)`` (start to end), or None where it has none on
+        some frame."""
+        i = self.index[bone]
+        return self.ends[:, i] - self.starts[:, i] if self.has_direction[i] else None
 
     def rest_direction(self, bone: str) -> np.ndarray:
         """The rig bone's rest direction ``(3,)``."""
@@ -75,11 +79,14 @@ class RetargetInputs:
         return eased(self.planted[side], max(1, int(round(0.1 / self.frame_time_s))))
 
 
-def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Reference, *, frame_time_s: float, scale_to_source: bool) -> RetargetInputs:
-    """The inputs of one clip's retarget."""
+def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Reference, *, frame_time_s: float, scale_to_source: bool,
+                    segments: Segments | None = None) -> RetargetInputs:
+    """The inputs of one clip's retarget (``segments``: the pose's :func:`~.geometry.bone_segments`,
+    when the caller has them)."""
     rest = rig_segments(rig)
     ratio_spine = spine_ratio(rest)
-    source = bone_segments(mapping, pose.points, spine_ratio=ratio_spine)
+    plain = bone_segments(mapping, pose.points) if segments is None else segments
+    source = split_spine(mapping, pose.points, plain, ratio_spine)
     rig_leg = sum(float(np.linalg.norm(rest[b][1] - rest[b][0])) for b in ("left_upper_leg", "left_lower_leg"))
     ratio = rig_leg / max(reference.leg_m, 1e-9)
     offsets = np.array([b.offset_m for b in rig.bones])
@@ -88,9 +95,19 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
         rest = {b: (s / ratio, e / ratio) for b, (s, e) in rest.items()}
         ratio = 1.0
     feet = {side: planted(source[f"{side}_foot"][0], frame_time_s) for side in ("left", "right")}
+    index = {b.name: i for i, b in enumerate(rig.bones)}
+    frames = pose.points.shape[0]
+    starts = np.zeros((frames, len(index), 3))
+    ends = np.zeros((frames, len(index), 3))
+    has_direction = np.zeros(len(index), dtype=bool)
+    for bone, (s, e) in source.items():
+        i = index[bone]
+        starts[:, i], ends[:, i] = s, e
+        d = e - s
+        has_direction[i] = bool(np.all(np.einsum("fi,fi->f", d, d) > 1e-12))
     return RetargetInputs(
         rig=rig,
-        index={b.name: i for i, b in enumerate(rig.bones)},
+        index=index,
         rest=rest,
         offsets=offsets,
         ratio=ratio,
@@ -101,6 +118,9 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
         reference=reference,
         frame_time_s=frame_time_s,
         planted=feet,
+        starts=starts,
+        ends=ends,
+        has_direction=has_direction,
     )
 
 

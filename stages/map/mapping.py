@@ -193,12 +193,25 @@ def nearest_preset_hint(skeleton: Skeleton) -> str:
 
 
 def best_preset(skeleton: Skeleton) -> tuple[Preset | None, float, dict[str, float]]:
-    """The preset that names most of this skeleton, its coverage, and every preset's coverage."""
-    keys = {key(n): i for i, n in enumerate(skeleton.names)}
+    """The preset that names most of this skeleton, its coverage, and every preset's coverage
+    (worked out once per set of names: a batch's clips mostly share a skeleton)."""
+    top, coverage, table = _best_preset(skeleton.names)
+    return top, coverage, dict(table)
+
+
+@functools.lru_cache(maxsize=256)
+def _best_preset(names: tuple[str, ...]) -> tuple[Preset | None, float, tuple[tuple[str, float], ...]]:
+    top, coverage, table = _rank_presets(names)
+    return top, coverage, tuple(table.items())
+
+
+def _rank_presets(names: tuple[str, ...]) -> tuple[Preset | None, float, dict[str, float]]:
+    keys = {key(n): i for i, n in enumerate(names)}
+    skeleton_names = names
     scored = []
     for name in preset_names():
         preset = load_preset(name)
-        scored.append((_score(preset, keys, skeleton.names), name, preset))
+        scored.append((_score(preset, keys, skeleton_names), name, preset))
     scored.sort(key=lambda s: s[0], reverse=True)
     table = {name: round(score[0], 3) for score, name, _ in scored}
     (coverage, _, _), _, top = scored[0]
@@ -239,8 +252,24 @@ def _palm(skeleton: Skeleton, joint: int) -> tuple[int, ...]:
     return tuple(children) if len(children) > 1 else _tip(skeleton, joint)
 
 
+_RESOLVED: dict[tuple[int, tuple[str, ...], tuple[int, ...], tuple[int, ...]], tuple[Preset, Mapping]] = {}
+
+
 def resolve(preset: Preset, skeleton: Skeleton) -> Mapping:
-    """Apply a preset's names to a skeleton."""
+    """Apply a preset's names to a skeleton (once per packaged preset and skeleton layout)."""
+    cache_key = (id(preset), skeleton.names, skeleton.parents, tuple(skeleton.end_site_parents))
+    cached = _RESOLVED.get(cache_key)
+    if cached is not None and cached[0] is preset:
+        return cached[1]
+    mapping = _resolve(preset, skeleton)
+    if preset.name in _preset_names() and _packaged_preset(preset.name) is preset:
+        if len(_RESOLVED) > 256:
+            _RESOLVED.clear()
+        _RESOLVED[cache_key] = (preset, mapping)
+    return mapping
+
+
+def _resolve(preset: Preset, skeleton: Skeleton) -> Mapping:
     keys = {key(n): i for i, n in enumerate(skeleton.names)}
     chains: dict[str, tuple[int, ...]] = {}
     for bone in RIG_BONES:

@@ -7,15 +7,18 @@ from typing import Any
 import numpy as np
 
 from mocap.pipeline import rotations as rot
-from mocap.pipeline.kinematics import forward_kinematics, world_positions
+from mocap.pipeline.contact import planted as planted_frames
+from mocap.pipeline.kinematics import (
+    end_site_positions,
+    forward_kinematics,
+    world_positions,
+)
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
 
-from .mapping import Mapping, load_preset, resolve
-from mocap.pipeline.contact import planted as planted_frames
-
 from .feet import sole_points
-from .geometry import bone_segments
+from .geometry import Segments, bone_segments
+from .mapping import Mapping, load_preset, resolve
 
 __all__ = ["MEASURED", "direction_errors", "mapping_measures", "planted_sliding"]
 
@@ -34,8 +37,8 @@ MEASURED = (
 )
 
 
-def _directions(mapping: Mapping, points: np.ndarray) -> dict[str, np.ndarray]:
-    segments = bone_segments(mapping, points)
+def _directions(mapping: Mapping, points: np.ndarray, segments: Segments | None = None) -> dict[str, np.ndarray]:
+    segments = bone_segments(mapping, points) if segments is None else segments
     out = {b: segments[b][1] - segments[b][0] for b in MEASURED if b in segments}
     hip, neck = mapping.start("hip"), mapping.start("neck")
     if hip is not None and neck is not None:
@@ -43,17 +46,19 @@ def _directions(mapping: Mapping, points: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None = None,
+                     rig_points: np.ndarray | None = None, source_segments: Segments | None = None) -> dict[str, np.ndarray]:
     """Angle ``(F,)`` in degrees between each measured rig bone and its source counterpart
-    (``source_points``: the source's :func:`world_positions`, when the caller has them)."""
+    (``source_points``, ``rig_points``: the two motions' :func:`world_positions`, when the caller
+    has them)."""
     rig_mapping = resolve(load_preset("rig18"), rig_motion.skeleton)
-    src = _directions(mapping, world_positions(source) if source_points is None else source_points)
-    ours = _directions(rig_mapping, world_positions(rig_motion))
+    src = _directions(mapping, world_positions(source) if source_points is None else source_points, source_segments)
+    ours = _directions(rig_mapping, world_positions(rig_motion) if rig_points is None else rig_points)
     out = {}
     for bone in MEASURED:
         if bone in src and bone in ours:
             a, b = src[bone], ours[bone]
-            cos = np.sum(a * b, axis=-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+            cos = np.einsum("fi,fi->f", a, b) / np.maximum(np.sqrt(np.einsum("fi,fi->f", a, a) * np.einsum("fi,fi->f", b, b)), 1e-12)
             out[bone] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     return out
 
@@ -63,33 +68,38 @@ def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float)
     both = planted[1:] & planted[:-1]
     if not both.any():
         return 0.0
-    speed = np.linalg.norm(np.diff(ankle[:, [0, 2]], axis=0), axis=1) / frame_time_s
+    step = np.diff(ankle[:, [0, 2]], axis=0)
+    speed = np.sqrt(np.einsum("fi,fi->f", step, step)) / frame_time_s
     return float(100.0 * speed[both].mean())
 
 
-def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: Rig, *, source_points: np.ndarray | None = None) -> dict[str, Any]:
+def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: Rig, *, source_points: np.ndarray | None = None,
+                     planted: dict[str, np.ndarray] | None = None, source_segments: Segments | None = None) -> dict[str, Any]:
     """The quality measures of a mapped clip, for ``report.json`` (``source_points``: the source's
-    :func:`world_positions`, when the caller has them)."""
+    :func:`world_positions`; ``planted``: side -> the frames its source foot is planted; both
+    worked out here when the caller does not have them)."""
     src_points = world_positions(source) if source_points is None else source_points
-    errors = direction_errors(source, mapping, rig_motion, src_points)
-    every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
     rig_pos, rig_rot = forward_kinematics(rig_motion)
-    names = rig_motion.skeleton.names
+    skeleton = rig_motion.skeleton
+    rig_points = np.concatenate((rig_pos, end_site_positions(skeleton, rig_pos, rig_rot)), axis=1)
+    errors = direction_errors(source, mapping, rig_motion, src_points, rig_points, source_segments)
+    every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
+    names = skeleton.names
     dt = float(source.frame_time_s)
     sliding: dict[str, dict[str, float]] = {}
     lowest = np.inf
     for side in ("left", "right"):
         start = mapping.start(f"{side}_foot")
         foot = names.index(f"{side}_foot")
-        corners = rig_pos[:, foot, None, :] + rot.rotate(rig_rot[:, foot, None, :], sole_points(rig, side)[None])
+        corners = np.einsum("fij,cj->fci", rot.to_matrix(rig_rot[:, foot]), sole_points(rig, side)) + rig_pos[:, foot, None, :]
         lowest = min(lowest, float(corners[..., 1].min()))
         if start is None:
             continue
-        planted = planted_frames(src_points[:, start], dt)
+        on = planted_frames(src_points[:, start], dt) if planted is None or side not in planted else planted[side]
         sliding[side] = {
-            "source_cm_s": round(planted_sliding(src_points[:, start], planted, dt), 3),
-            "rig_cm_s": round(planted_sliding(rig_pos[:, foot], planted, dt), 3),
-            "planted_frames": int(planted.sum()),
+            "source_cm_s": round(planted_sliding(src_points[:, start], on, dt), 3),
+            "rig_cm_s": round(planted_sliding(rig_pos[:, foot], on, dt), 3),
+            "planted_frames": int(on.sum()),
         }
     return {
         "direction_error_deg": {

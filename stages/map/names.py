@@ -19,6 +19,7 @@ corrective joints, breasts, ribs): never a bone's start or end, though a preset 
 
 from __future__ import annotations
 
+import functools
 import re
 
 __all__ = ["key", "side_of", "is_helper", "is_thumb"]
@@ -51,6 +52,7 @@ def _split_side(name: str) -> tuple[str | None, str]:
     return None, name
 
 
+@functools.lru_cache(maxsize=8192)
 def key(name: str) -> str:
     """The normalised key of a joint name: ``"<side>:<core>"`` or ``"<core>"``."""
     base = re.split(r"[:|]", name)[-1]

@@ -4,27 +4,33 @@ and elbows, universal ankles and clavicles, ball hips and shoulders) and clamped
 Bones are solved parents first, each against its parent's projected rotation, so that it makes
 up in the world for what its parent could not do. Three things keep the result near the source
 where a limit cuts in: a limb's upper bone that its joint cannot follow is turned about its own
-axis to the twist that leaves the limb's two directions nearest the source's (:func:`untwist`);
+axis to the twist that leaves the limb's two directions nearest the source's (:func:`_untwist`);
 a clavicle or the lower back takes over, about shared axes, what its child cannot reach
-(:func:`share`); and each shin is re-aimed at its ankle from the knee its clamped thigh gives.
+(:func:`_share`); and each shin is re-aimed at its ankle from the knee its clamped thigh gives.
+Frame after frame, in compiled code.
 
 Shapes: ``F`` frames, ``B`` rig bones; quaternions ``(F, B, 4)`` (w, x, y, z).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from mocap.pipeline import kernels as k
 from mocap.pipeline import rotations as rot
-from mocap.pipeline.joints import compose_angles, split_angles
+from mocap.pipeline.memo import per_object
+from mocap.pipeline.rig import Rig
 
-from .aims import LIMBS
-from .geometry import angle, axes_frame, bend_reference, unit
+from .aims import LIMBS, Aims, _const_m
+from .geometry import rig_segments, unit
 from .inputs import RetargetInputs
+from .legs import Legs, joint_specs
 
-__all__ = ["Projected", "project", "untwist", "share", "Hinge", "CLAMP_TOLERANCE_RAD"]
+__all__ = ["Projected", "project", "CLAMP_TOLERANCE_RAD"]
 
 #: A joint this close to a limit (radians; 0.06 degrees) is at it, not clamped: where a parent
 #: takes over what its child cannot do, the child ends at its limit give or take rounding.
@@ -33,7 +39,6 @@ CLAMP_TOLERANCE_RAD = 1e-3
 _TWISTS = np.radians(np.arange(-180.0, 180.0, 7.5))
 #: Bones that take over, about shared axes, what their child cannot do within its limits.
 _SHARES = {"left_shoulder": "left_upper_arm", "right_shoulder": "right_upper_arm", "hip_to_torso": "torso"}
-_LOWER = dict(LIMBS)
 
 
 @dataclass(frozen=True)
@@ -54,131 +59,213 @@ class Projected:
 
 
 @dataclass(frozen=True)
-class Hinge:
-    """A limb's lower bone as :func:`untwist` sees it: its target direction ``(F, 3)`` in the
-    upper bone's parent's frame, its rest direction, its hinge axis and the hinge's limits."""
+class _RigJoints:
+    """What the projection needs of a rig, worked out once per rig: parents; per bone the hinge
+    child it is the upper bone of, the leg it is the shin of, its limb, the child whose excess it
+    takes over and which of that child's DOFs each of its own shares; the rest directions and the
+    twists tried for each limb's upper bone."""
 
-    target: np.ndarray
-    along: np.ndarray
-    axis: np.ndarray
-    lower: float
-    upper: float
-
-
-def _compose(angles: np.ndarray, axes: np.ndarray) -> np.ndarray:
-    return compose_angles(angles, np.zeros(len(axes), dtype=int), axes, 1)[:, 0]
-
-
-def project(inputs: RetargetInputs, world: np.ndarray, root: np.ndarray, ankles: dict[str, np.ndarray], normals: dict[str, np.ndarray]) -> Projected:
-    """The world rotations ``world`` ``(F, B, 3, 3)``, with the root at ``root`` ``(F, 3)`` and
-    the legs reaching for ``ankles``, on the rig's joints (see the module docstring)."""
-    rig, index, offsets = inputs.rig, inputs.index, inputs.offsets
-    frames = inputs.frames
-    world_q = rot.from_matrix(world)
-    dof_bone = np.array([i for i, b in enumerate(rig.bones) for _ in b.dofs], dtype=int)
-    dof_axes = np.array([d.axis for b in rig.bones for d in b.dofs], dtype=np.float64).reshape(-1, 3)
-    lower_lim = np.array([d.lower for b in rig.bones for d in b.dofs])
-    upper_lim = np.array([d.upper for b in rig.bones for d in b.dofs])
-    projected = np.empty_like(world_q)
-    solved = np.empty_like(world_q)
-    projected[:, 0] = solved[:, 0] = world_q[:, 0]
-    clamped: dict[str, int] = {}
-    joint_pos = np.empty((frames, len(rig.bones), 3))
-    joint_pos[:, 0] = root
-    for i, bone in enumerate(rig.bones[1:], start=1):
-        parent = index[bone.parent or "hip"]
-        joint_pos[:, i] = joint_pos[:, parent] + rot.rotate(solved[:, parent], offsets[i])
-        if bone.name.endswith("lower_leg"):  # re-aim the shin from the knee its clamped thigh gives
-            side = bone.name.split("_")[0]
-            upper = f"{side}_upper_leg"
-            shin = ankles[side] - joint_pos[:, i]
-            n_rest = bend_reference(rig, inputs.rest, upper, bone.name)
-            world_q[:, i] = rot.from_matrix(axes_frame(shin, normals[upper]) @ axes_frame(inputs.rest_direction(bone.name), n_rest).T)
-        local = rot.multiply(rot.conjugate(solved[:, parent]), world_q[:, i])
-        dofs = np.flatnonzero(dof_bone == i)
-        if not dofs.size:
-            projected[:, i] = rot.identity((frames,))
-            solved[:, i] = solved[:, parent]
-            continue
-        limits = (lower_lim[dofs], upper_lim[dofs])
-        child = _LOWER.get(bone.name)
-        if child is not None and dofs.size > 1:
-            k = index[child]
-            child_dof = np.flatnonzero(dof_bone == k)
-            if child_dof.size == 1:
-                along = inputs.rest_direction(child)
-                target = rot.rotate(rot.conjugate(solved[:, parent]), rot.rotate(world_q[:, k], along))
-                hinge = Hinge(target=target, along=along, axis=dof_axes[child_dof[0]], lower=float(lower_lim[child_dof[0]]), upper=float(upper_lim[child_dof[0]]))
-                local = untwist(local, inputs.rest_direction(bone.name), dof_axes[dofs], limits, hinge)
-        angles = split_angles(local[:, None], np.zeros(dofs.size, dtype=int), dof_axes[dofs], limits=limits)
-        outside = (angles < lower_lim[dofs] - CLAMP_TOLERANCE_RAD) | (angles > upper_lim[dofs] + CLAMP_TOLERANCE_RAD)
-        if outside.any():
-            clamped[bone.name] = int(outside.any(axis=1).sum())
-        angles = np.clip(angles, lower_lim[dofs], upper_lim[dofs])
-        taker = _SHARES.get(bone.name)
-        if taker is not None:
-            angles = share(angles, dofs, solved[:, parent], world_q[:, index[taker]], np.flatnonzero(dof_bone == index[taker]), dof_axes, lower_lim, upper_lim)
-        projected[:, i] = _compose(angles, dof_axes[dofs])
-        solved[:, i] = rot.multiply(solved[:, parent], projected[:, i])
-    return Projected(local=projected, solved=solved, joint_pos=joint_pos, clamped_frames=clamped)
+    parents: np.ndarray
+    hinge: np.ndarray
+    shin_of: np.ndarray
+    limb_of: np.ndarray
+    taker: np.ndarray
+    pairs: np.ndarray
+    rest_dirs: np.ndarray
+    twists: np.ndarray
 
 
-def untwist(local: np.ndarray, along: np.ndarray, axes: np.ndarray, limits: tuple[np.ndarray, np.ndarray], hinge: Hinge) -> np.ndarray:
-    """Local rotations ``(F, 4)`` of a limb's upper bone (rest direction ``along``, DOF ``axes``
-    and ``limits``), turned about its own axis where its limits cannot take them as they are.
+@per_object()
+def _rig_joints(rig: Rig) -> _RigJoints:
+    index = {b.name: i for i, b in enumerate(rig.bones)}
+    bones = len(rig.bones)
+    specs = joint_specs(rig)
+    hinge = np.full(bones, -1, dtype=np.int64)
+    shin_of = np.full(bones, -1, dtype=np.int64)
+    limb_of = np.full(bones, -1, dtype=np.int64)
+    for n, (upper, lower) in enumerate(LIMBS):
+        limb_of[index[upper]] = limb_of[index[lower]] = n
+        if specs.count[index[upper]] > 1 and specs.count[index[lower]] == 1:
+            hinge[index[upper]] = index[lower]
+        if upper.endswith("leg"):
+            shin_of[index[lower]] = 0 if upper.startswith("left") else 1
+    taker = np.full(bones, -1, dtype=np.int64)
+    pairs = np.full((bones, 3), -1, dtype=np.int64)
+    for bone, child in _SHARES.items():
+        i, c = index[bone], index[child]
+        taker[i] = c
+        for j in range(specs.count[i]):
+            for m in range(specs.count[c]):
+                if np.allclose(specs.axes[i, j], specs.axes[c, m]):
+                    pairs[i, j] = m
+    rest = rig_segments(rig)
+    rest_dirs = np.array([rest[b.name][1] - rest[b.name][0] for b in rig.bones])
+    return _RigJoints(
+        parents=np.array([-1 if b.parent is None else index[b.parent] for b in rig.bones], dtype=np.int64),
+        hinge=hinge, shin_of=shin_of, limb_of=limb_of, taker=taker, pairs=pairs, rest_dirs=rest_dirs,
+        twists=_twist_turns(rest_dirs, hinge),
+    )
 
-    A turn about the bone's own axis leaves its direction alone and changes only the plane its
-    lower bone's hinge bends in. Where the limits clamp the source's rotation (an arm raised and
-    twisted past the shoulder's range), each of these turns is clamped, and the one whose clamped
-    bone and best hinge angle leave the two bones' directions nearest the source's is kept.
-    """
-    zeros = np.zeros(len(axes), dtype=int)
-    angles = split_angles(local[:, None], zeros, axes, limits=limits)
-    over = np.flatnonzero(np.any((angles < limits[0]) | (angles > limits[1]), axis=-1))
-    if over.size == 0:
-        return local
-    count = len(_TWISTS)
-    turns = rot.from_axis_angle(unit(along), _TWISTS)  # (T, 4)
-    tried = rot.multiply(local[over, None], turns[None]).reshape(-1, 4)  # (O*T, 4)
-    done = _compose(np.clip(split_angles(tried[:, None], zeros, axes, limits=limits), limits[0], limits[1]), axes)
-    wanted = np.repeat(rot.rotate(local[over], along), count, axis=0)
-    error = angle(rot.rotate(done, along), wanted)
-    target = rot.rotate(rot.conjugate(done), np.repeat(hinge.target[over], count, axis=0))  # in the upper bone's frame
-    h = unit(hinge.axis)
-    r = hinge.along - np.dot(hinge.along, h) * h
-    t = target - np.sum(target * h, axis=-1, keepdims=True) * h
-    theta = np.clip(rot.atan2(np.cross(r, t) @ h, t @ r), hinge.lower, hinge.upper)
-    error = error + angle(rot.rotate(rot.from_axis_angle(h, theta), hinge.along), target)
-    cost = error.reshape(len(over), count) + 1e-3 * np.abs(_TWISTS)
-    best = np.argmin(cost, axis=1)
-    out = local.copy()
-    out[over] = tried.reshape(len(over), count, 4)[np.arange(len(over)), best]
+
+def project(inputs: RetargetInputs, aims: Aims, legs: Legs) -> Projected:
+    """The legs' world rotations, with the root and the ankles the legs reach for, on the rig's
+    joints (see the module docstring)."""
+    rig = inputs.rig
+    bones = len(rig.bones)
+    specs = joint_specs(rig)
+    joints = _rig_joints(rig)
+    world_q = np.empty((inputs.frames, bones, 4))
+    local = np.empty((inputs.frames, bones, 4))
+    solved = np.empty((inputs.frames, bones, 4))
+    joint_pos = np.empty((inputs.frames, bones, 3))
+    clamped = np.zeros(bones, dtype=np.int64)
+    _project_frames(legs.world, legs.root, legs.ankles, aims.normals, aims.rest_frames, joints.parents, inputs.offsets, joints.rest_dirs,
+                    joints.hinge, joints.shin_of, joints.limb_of, joints.taker, joints.pairs, specs.count, specs.axes, specs.lower, specs.upper,
+                    specs.letters, specs.signs, specs.low, specs.high, joints.twists, CLAMP_TOLERANCE_RAD, world_q, local, solved, joint_pos, clamped)
+    counts = {rig.bones[i].name: int(clamped[i]) for i in range(bones) if clamped[i]}
+    return Projected(local=local, solved=solved, joint_pos=joint_pos, clamped_frames=counts)
+
+
+def _twist_turns(rest_dirs: np.ndarray, hinge: np.ndarray) -> np.ndarray:
+    """``(B, T, 4)`` the turns of :data:`_TWISTS` about each limb's upper bone's rest direction."""
+    out = np.zeros((len(rest_dirs), len(_TWISTS), 4))
+    for b in np.flatnonzero(hinge >= 0):
+        out[b] = rot.from_axis_angle(unit(rest_dirs[b]), _TWISTS)
     return out
 
 
-def share(
-    angles: np.ndarray,
-    dofs: np.ndarray,
-    parent: np.ndarray,
-    child_target: np.ndarray,
-    child_dofs: np.ndarray,
-    axes: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-) -> np.ndarray:
-    """A bone's angles ``(F, K)`` changed to take over what its child cannot reach within its limits.
+@njit(cache=True, nogil=True)
+def _q(a, f, b):  # type: ignore[no-untyped-def]
+    return (a[f, b, 0], a[f, b, 1], a[f, b, 2], a[f, b, 3])
 
-    Arms hanging at the sides are about 90 degrees from the rig's T-pose, past the shoulder's
-    Table II limit when the source's clavicle is raised: the clavicle drops (within its own
-    limits) by what the upper arm lacks about the same axis. Likewise the lower back bends further
-    when the chest is at its limit.
-    """
-    pairs = [(j, k) for j, d in enumerate(dofs) for k, a in enumerate(child_dofs) if np.allclose(axes[d], axes[a])]
+
+@njit(cache=True, nogil=True)
+def _row(a, b):  # type: ignore[no-untyped-def]
+    return (a[b, 0], a[b, 1], a[b, 2])
+
+
+@njit(cache=True, nogil=True)
+def _clip(a, lower, upper, b):  # type: ignore[no-untyped-def]
+    return (min(max(a[0], lower[b, 0]), upper[b, 0]), min(max(a[1], lower[b, 1]), upper[b, 1]), min(max(a[2], lower[b, 2]), upper[b, 2]))
+
+
+@njit(cache=True, nogil=True)
+def _is_outside(a, lower, upper, b, n, tolerance):  # type: ignore[no-untyped-def]
+    for d in range(n):
+        if a[d] < lower[b, d] - tolerance or a[d] > upper[b, d] + tolerance:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high):  # type: ignore[no-untyped-def]
+    """Bone ``b``'s local rotation turned about its own axis, where its limits cannot take it
+    (past them by more than ``tolerance``: a bone its parent put at its limit is at it), to
+    the twist whose clamped rotation and best hinge angle of ``child`` leave the two directions
+    nearest the source's (``target``: the child's aimed direction in ``b``'s parent's frame)."""
+    a = k.joint_angles(local, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
+    if not _is_outside(a, lower, upper, b, count[b], tolerance):
+        return local
+    along = _row(rest_dirs, b)
+    along_child = _row(rest_dirs, child)
+    h = k.unit((axes[child, 0, 0], axes[child, 0, 1], axes[child, 0, 2]))
+    r = k.sub(along_child, k.scale(h, k.dot(along_child, h)))
+    wanted = k.qrot(local, along)
+    best = local
+    best_cost = math.inf
+    for t in range(twists.shape[1]):
+        tried = k.qmul(local, (twists[b, t, 0], twists[b, t, 1], twists[b, t, 2], twists[b, t, 3]))
+        angles = _clip(k.joint_angles(tried, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b]), lower, upper, b)
+        done = k.compose_angles(angles, axes[b], count[b])
+        error = k.angle(k.qrot(done, along), wanted)
+        seen = k.qrot(k.qconj(done), target)  # the child's target in the clamped bone's frame
+        tt = k.sub(seen, k.scale(h, k.dot(seen, h)))
+        theta = min(max(math.atan2(k.dot(k.cross(r, tt), h), k.dot(tt, r)), lower[child, 0]), upper[child, 0])
+        error += k.angle(k.qrot(k.q_from_axis_angle(h, theta), along_child), seen)
+        cost = error + 1e-3 * abs(-math.pi + t * (2.0 * math.pi / twists.shape[1]))
+        if cost < best_cost:
+            best_cost = cost
+            best = tried
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _share(angles, b, parent_q, child_target, c, pairs, count, axes, lower, upper, letters, signs, low, high):  # type: ignore[no-untyped-def]
+    """Bone ``b``'s DOF angles changed to take over what its child ``c`` cannot reach within its
+    limits, about the axes they share (``pairs[b]``: the child's DOF on each of ``b``'s)."""
+    out0, out1, out2 = angles[0], angles[1], angles[2]
     for _ in range(3):
-        bone = rot.multiply(parent, _compose(angles, axes[dofs]))
-        child = split_angles(rot.multiply(rot.conjugate(bone), child_target)[:, None], np.zeros(len(child_dofs), dtype=int), axes[child_dofs],
-                             limits=(lower[child_dofs], upper[child_dofs]))
-        for j, k in pairs:
-            excess = child[:, k] - np.clip(child[:, k], lower[child_dofs[k]], upper[child_dofs[k]])
-            angles[:, j] = np.clip(angles[:, j] + excess, lower[dofs[j]], upper[dofs[j]])
-    return angles
+        bone_q = k.qmul(parent_q, k.compose_angles((out0, out1, out2), axes[b], count[b]))
+        child = k.joint_angles(k.qmul(k.qconj(bone_q), child_target), axes[c, 0], letters[c], signs[c], low[c], high[c], count[c])
+        moved = False
+        for j in range(count[b]):
+            m = pairs[b, j]
+            if m < 0:
+                continue
+            excess = child[m] - min(max(child[m], lower[c, m]), upper[c, m])
+            if excess == 0.0:
+                continue
+            moved = True
+            if j == 0:
+                out0 = min(max(out0 + excess, lower[b, 0]), upper[b, 0])
+            elif j == 1:
+                out1 = min(max(out1 + excess, lower[b, 1]), upper[b, 1])
+            else:
+                out2 = min(max(out2 + excess, lower[b, 2]), upper[b, 2])
+        if not moved:  # the child is within its limits: nothing more to take over
+            break
+    return (out0, out1, out2)
+
+
+@njit(cache=True, nogil=True)
+def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets, rest_dirs, hinge, shin_of, limb_of, taker, pairs,  # type: ignore[no-untyped-def]
+                    count, axes, lower, upper, letters, signs, low, high, twists, tolerance, world_q, local_out, solved, joint_pos, clamped):
+    frames, bones = world.shape[0], world.shape[1]
+    for f in range(frames):
+        for b in range(bones):
+            m = ((world[f, b, 0, 0], world[f, b, 1, 0], world[f, b, 2, 0]), (world[f, b, 0, 1], world[f, b, 1, 1], world[f, b, 2, 1]),
+                 (world[f, b, 0, 2], world[f, b, 1, 2], world[f, b, 2, 2]))
+            q = k.m_to_q(m)
+            for c in range(4):
+                world_q[f, b, c] = q[c]
+        for c in range(4):
+            local_out[f, 0, c] = world_q[f, 0, c]
+            solved[f, 0, c] = world_q[f, 0, c]
+        for c in range(3):
+            joint_pos[f, 0, c] = root[f, c]
+        for b in range(1, bones):
+            p = parents[b]
+            parent_q = _q(solved, f, p)
+            pos = k.add((joint_pos[f, p, 0], joint_pos[f, p, 1], joint_pos[f, p, 2]), k.qrot(parent_q, _row(offsets, b)))
+            for c in range(3):
+                joint_pos[f, b, c] = pos[c]
+            target_q = _q(world_q, f, b)
+            if shin_of[b] >= 0:  # re-aim the shin from the knee its clamped thigh gives
+                side = shin_of[b]
+                normal = (normals[f, limb_of[b], 0], normals[f, limb_of[b], 1], normals[f, limb_of[b], 2])
+                shin = k.sub((ankles[f, side, 0], ankles[f, side, 1], ankles[f, side, 2]), pos)
+                target_q = k.m_to_q(k.mmt(k.axes_frame(shin, normal), _const_m(rest_frames, b)))
+                for c in range(4):
+                    world_q[f, b, c] = target_q[c]
+            loc = k.qmul(k.qconj(parent_q), target_q)
+            n = count[b]
+            if n == 0:
+                loc = (1.0, 0.0, 0.0, 0.0)
+            else:
+                child = hinge[b]
+                if child >= 0:
+                    target = k.qrot(k.qconj(parent_q), k.qrot(_q(world_q, f, child), _row(rest_dirs, child)))
+                    loc = _untwist(loc, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high)
+                angles = k.joint_angles(loc, axes[b, 0], letters[b], signs[b], low[b], high[b], n)
+                if _is_outside(angles, lower, upper, b, n, tolerance):
+                    clamped[b] += 1
+                angles = _clip(angles, lower, upper, b)
+                c_b = taker[b]
+                if c_b >= 0:
+                    angles = _share(angles, b, parent_q, _q(world_q, f, c_b), c_b, pairs, count, axes, lower, upper, letters, signs, low, high)
+                loc = k.compose_angles(angles, axes[b], n)
+            for c in range(4):
+                local_out[f, b, c] = loc[c]
+            s = k.qmul(parent_q, loc)
+            for c in range(4):
+                solved[f, b, c] = s[c]

@@ -21,17 +21,19 @@ Shapes: ``F`` frames, ``P`` points (joints then end sites, as
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from mocap.pipeline import rotations as rot
-from mocap.pipeline.contact import PLANTED_HEIGHT_M, planted
-from mocap.pipeline.kinematics import end_site_positions, forward_kinematics, rest_pose
+from mocap.pipeline.contact import PLANTED_HEIGHT_M, percentile, planted
+from mocap.pipeline.kinematics import end_site_positions, rest_pose, world_points
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.skeleton import Skeleton
 
-from .geometry import axes_frame, bone_segments, hip_axes
+from .geometry import Segments, axes_frame, bone_segments
 from .mapping import Mapping
 
 __all__ = ["SourcePose", "Reference", "source_pose", "leading_reference_frames", "standing_frame", "take_reference", "rest_reference", "clip_reference", "flat_frames"]
@@ -64,8 +66,7 @@ class SourcePose:
 
 def source_pose(motion: Motion) -> SourcePose:
     """The clip's world pose (one forward kinematics pass, shared by every step of the mapper)."""
-    positions, rotations = forward_kinematics(motion)
-    points = np.concatenate((positions, end_site_positions(motion.skeleton, positions, rotations)), axis=1)
+    points, rotations = world_points(motion)
     return SourcePose(points=points, rotations=rotations)
 
 
@@ -76,16 +77,30 @@ def leading_reference_frames(points: np.ndarray) -> int:
     frames = len(points)
     if frames < 10:
         return 0
-    pose = points - points[:, :1]
-    steps = np.linalg.norm(np.diff(pose, axis=0), axis=-1).max(axis=1)  # (F-1,)
+    steps = np.empty(frames - 1)
+    _pose_steps(np.ascontiguousarray(points, dtype=np.float64), steps)
     held = 0
     while held < frames - 2 and steps[held] < _HELD_M:
         held += 1
     jump = steps[held]
     rest = np.delete(steps, held)
-    if jump > _JUMP_M and jump > _JUMP_RATIO * np.percentile(rest[held:], 99):
+    if jump > _JUMP_M and jump > _JUMP_RATIO * percentile(rest[held:], 99.0):
         return held + 1
     return 0
+
+
+@njit(cache=True, nogil=True)
+def _pose_steps(points, out):  # type: ignore[no-untyped-def]
+    """``out[f]``: how far (m) any point moves from frame ``f`` to ``f + 1``, relative to the root
+    (the first point), for points ``(F, P, 3)``."""
+    for f in range(points.shape[0] - 1):
+        best = 0.0
+        for p in range(points.shape[1]):
+            d0 = (points[f + 1, p, 0] - points[f + 1, 0, 0]) - (points[f, p, 0] - points[f, 0, 0])
+            d1 = (points[f + 1, p, 1] - points[f + 1, 0, 1]) - (points[f, p, 1] - points[f, 0, 1])
+            d2 = (points[f + 1, p, 2] - points[f + 1, 0, 2]) - (points[f, p, 2] - points[f, 0, 2])
+            best = max(best, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+        out[f] = best
 
 
 def standing_frame(points: np.ndarray, mapping: Mapping | None = None, *, tips: np.ndarray | None = None) -> int:
@@ -158,15 +173,17 @@ class Reference:
                          held=bool(data.get("held", False)))
 
 
-def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, frame_time_s: float) -> Reference:
+def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, frame_time_s: float, segments: Segments | None = None) -> Reference:
     """The reference of a clip whose world pose is ``pose`` (leading reference frames included,
     ``leading`` of them): its last leading frame when it has some (a T-pose), else its best
     standing frame among the others. A foot's flat line is the held pose's, else its mean over the
-    frames it stands flat (:func:`flat_frames`)."""
+    frames it stands flat (:func:`flat_frames`). ``segments``: the pose's
+    :func:`~.geometry.bone_segments`, when the caller has them."""
     points = pose.points
     frame = leading - 1 if leading else leading + standing_frame(points[leading:], mapping)
     hip = mapping.start("hip")
-    up, left = hip_axes(mapping, points)
+    segments = bone_segments(mapping, points) if segments is None else segments
+    up, left = segments["hip"][1] - segments["hip"][0], segments["left_upper_leg"][0] - segments["right_upper_leg"][0]
     axes = axes_frame(up, left)  # (F, 3, 3)
     hip_frame = rot.to_matrix(pose.rotations[:, hip])  # (F, 3, 3)
     pelvis = hip_frame[frame].T @ axes[frame]
@@ -174,7 +191,6 @@ def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, fram
     # rig stands it so under an upright pelvis and a vertical shin (a run's stance has the pelvis
     # tipped 20 degrees forward; the foot's line in the pelvis' own axes would tip with it).
     level = axes_frame(np.broadcast_to(np.array([0.0, 1.0, 0.0]), left.shape), left)
-    segments = bone_segments(mapping, points)
     feet = {}
     for side in ("left", "right"):
         bone = f"{side}_foot"
@@ -186,7 +202,7 @@ def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, fram
         chosen = local[frame : frame + 1] if leading else local[leading:][flat_frames(start, end, frame_time_s)]
         mean = chosen.mean(axis=0)
         feet[side] = mean / max(float(np.linalg.norm(mean)), 1e-12)
-    at = bone_segments(mapping, points[frame])
+    at = {bone: (s[frame], e[frame]) for bone, (s, e) in segments.items()}
     legs = [sum(float(np.linalg.norm(at[b][1] - at[b][0])) for b in (f"{side}_upper_leg", f"{side}_lower_leg") if b in at) for side in ("left", "right")]
     leg = 0.5 * (legs[0] + legs[1])
     return Reference(frame=int(frame), pelvis=pelvis, feet=feet, leg_m=leg, points=points[frame].copy(), held=leading > 0)
@@ -200,12 +216,13 @@ def rest_reference(skeleton: Skeleton, mapping: Mapping) -> Reference:
     return take_reference(SourcePose(points=points[None], rotations=rotations[None]), mapping, leading=1, frame_time_s=1.0)
 
 
-def clip_reference(pose: SourcePose, mapping: Mapping, skeleton: Skeleton, *, leading: int = 0, frame_time_s: float) -> Reference:
+def clip_reference(pose: SourcePose, mapping: Mapping, skeleton: Skeleton, *, leading: int = 0, frame_time_s: float,
+                   segments: Segments | None = None) -> Reference:
     """The reference of a clip: :func:`rest_reference` where the mapping says the zero pose is
     the rig's, else :func:`take_reference`."""
     if mapping.rest_is_reference:
         return rest_reference(skeleton, mapping)
-    return take_reference(pose, mapping, leading=leading, frame_time_s=frame_time_s)
+    return take_reference(pose, mapping, leading=leading, frame_time_s=frame_time_s, segments=segments)
 
 
 def flat_frames(ankle: np.ndarray, toe: np.ndarray, frame_time_s: float) -> np.ndarray:
@@ -217,7 +234,7 @@ def flat_frames(ankle: np.ndarray, toe: np.ndarray, frame_time_s: float) -> np.n
     on = np.flatnonzero(planted(ankle, frame_time_s))
     if on.size >= _FEW:
         return on
-    low_ankle, low_toe = np.percentile(ankle[:, 1], 5.0), np.percentile(toe[:, 1], 5.0)
+    low_ankle, low_toe = percentile(ankle[:, 1], 5.0), percentile(toe[:, 1], 5.0)
     both = (ankle[:, 1] < low_ankle + PLANTED_HEIGHT_M) & (toe[:, 1] < low_toe + PLANTED_HEIGHT_M)
     if both.any():
         return np.flatnonzero(both)

@@ -1,0 +1,343 @@
+"""Compiled scalar kernels (numba): the vector, quaternion, matrix and joint-angle math of one frame,
+and forward kinematics over a whole clip.
+
+NumPy pays a few microseconds per call whatever the array's size; a clip's frames are few (a few
+hundred) and a retarget makes thousands of small steps per frame, so the per-frame math runs
+compiled instead, frame after frame. Everything here works on values, not arrays: a 3-vector is a
+tuple ``(x, y, z)``, a quaternion ``(w, x, y, z)`` (unit, sign free), a 3x3 rotation a tuple of its
+three *columns* (the frame's axes in the world), so nothing is allocated per frame. The conventions
+are :mod:`mocap.pipeline.rotations`'s, and each function matches its NumPy counterpart there or in
+:mod:`mocap.pipeline.joints` (tests/pipeline/test_kernels.py checks them against each other).
+
+Compiled code is cached on disk (numba's cache, beside this file or in the user's cache folder), so
+only the first run after an install pays for compiling.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "dot", "cross", "add", "sub", "scale", "norm", "unit", "angle",
+    "qmul", "qconj", "qrot", "qnormalize", "q_from_axis_angle", "q_to_m", "m_to_q",
+    "mv", "mtv", "mm", "mtm", "axes_frame",
+    "euler_split", "joint_spec", "joint_angles", "compose_angles", "forward_kinematics_kernel", "end_sites_kernel",
+]
+
+_JIT = {"cache": True, "nogil": True, "fastmath": False}
+
+
+# ----------------------------------------------------------------------------------------- vectors
+@njit(**_JIT)
+def dot(a, b):  # type: ignore[no-untyped-def]
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(**_JIT)
+def cross(a, b):  # type: ignore[no-untyped-def]
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(**_JIT)
+def add(a, b):  # type: ignore[no-untyped-def]
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(**_JIT)
+def sub(a, b):  # type: ignore[no-untyped-def]
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(**_JIT)
+def scale(a, s):  # type: ignore[no-untyped-def]
+    return (a[0] * s, a[1] * s, a[2] * s)
+
+
+@njit(**_JIT)
+def norm(a):  # type: ignore[no-untyped-def]
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+@njit(**_JIT)
+def unit(a):  # type: ignore[no-untyped-def]
+    """``a`` scaled to unit length (a zero vector stays zero), as geometry.unit."""
+    n = max(norm(a), 1e-12)
+    return (a[0] / n, a[1] / n, a[2] / n)
+
+
+@njit(**_JIT)
+def angle(a, b):  # type: ignore[no-untyped-def]
+    """The angle (radians) between two directions."""
+    c = dot(unit(a), unit(b))
+    return math.acos(min(1.0, max(-1.0, c)))
+
+
+# ------------------------------------------------------------------------------------- quaternions
+@njit(**_JIT)
+def qmul(a, b):  # type: ignore[no-untyped-def]
+    """Hamilton product ``a * b`` (``b`` first, then ``a``)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+@njit(**_JIT)
+def qconj(q):  # type: ignore[no-untyped-def]
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+@njit(**_JIT)
+def qrot(q, v):  # type: ignore[no-untyped-def]
+    """``v`` rotated by ``q``."""
+    u = (q[1], q[2], q[3])
+    t = scale(cross(u, v), 2.0)
+    return add(add(v, scale(t, q[0])), cross(u, t))
+
+
+@njit(**_JIT)
+def qnormalize(q):  # type: ignore[no-untyped-def]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+@njit(**_JIT)
+def q_from_axis_angle(axis, a):  # type: ignore[no-untyped-def]
+    h = 0.5 * a
+    s = math.sin(h)
+    return (math.cos(h), axis[0] * s, axis[1] * s, axis[2] * s)
+
+
+@njit(**_JIT)
+def q_to_m(q):  # type: ignore[no-untyped-def]
+    """The rotation matrix of ``q``, as its three columns."""
+    w, x, y, z = q
+    return (
+        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+        (2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
+        (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
+    )
+
+
+@njit(**_JIT)
+def m_to_q(m):  # type: ignore[no-untyped-def]
+    """The unit quaternion (w >= 0) of a rotation matrix (columns), by Shepperd's method."""
+    m00, m10, m20 = m[0]
+    m01, m11, m21 = m[1]
+    m02, m12, m22 = m[2]
+    trace = m00 + m11 + m22
+    w = 0.5 * math.sqrt(max(1.0 + trace, 0.0))
+    if w >= 0.5:
+        d = 0.25 / w
+        q = (w, (m21 - m12) * d, (m02 - m20) * d, (m10 - m01) * d)
+    else:
+        l0 = 1.0 + m00 + m11 + m22
+        l1 = 1.0 + m00 - m11 - m22
+        l2 = 1.0 - m00 + m11 - m22
+        l3 = 1.0 - m00 - m11 + m22
+        lead = 0
+        best = l0
+        if l1 > best:
+            lead, best = 1, l1
+        if l2 > best:
+            lead, best = 2, l2
+        if l3 > best:
+            lead, best = 3, l3
+        top = 0.5 * math.sqrt(max(best, 0.0))
+        s = 0.25 / top
+        wx, wy, wz = m21 - m12, m02 - m20, m10 - m01
+        xy, xz, yz = m01 + m10, m02 + m20, m12 + m21
+        if lead == 0:
+            q = (top, wx * s, wy * s, wz * s)
+        elif lead == 1:
+            q = (wx * s, top, xy * s, xz * s)
+        elif lead == 2:
+            q = (wy * s, xy * s, top, yz * s)
+        else:
+            q = (wz * s, xz * s, yz * s, top)
+    q = qnormalize(q)
+    if q[0] < 0.0:
+        q = (-q[0], -q[1], -q[2], -q[3])
+    return q
+
+
+# -------------------------------------------------------------------------------------- matrices
+@njit(**_JIT)
+def mv(m, v):  # type: ignore[no-untyped-def]
+    """``M v``."""
+    return add(add(scale(m[0], v[0]), scale(m[1], v[1])), scale(m[2], v[2]))
+
+
+@njit(**_JIT)
+def mtv(m, v):  # type: ignore[no-untyped-def]
+    """``M^T v``."""
+    return (dot(m[0], v), dot(m[1], v), dot(m[2], v))
+
+
+@njit(**_JIT)
+def mm(a, b):  # type: ignore[no-untyped-def]
+    """``A B``."""
+    return (mv(a, b[0]), mv(a, b[1]), mv(a, b[2]))
+
+
+@njit(**_JIT)
+def mtm(a, b):  # type: ignore[no-untyped-def]
+    """``A^T B``."""
+    return (mtv(a, b[0]), mtv(a, b[1]), mtv(a, b[2]))
+
+
+@njit(**_JIT)
+def mmt(a, b):  # type: ignore[no-untyped-def]
+    """``A B^T``."""
+    # columns of B^T are the rows of B: row r of B = (b[0][r], b[1][r], b[2][r])
+    return (
+        mv(a, (b[0][0], b[1][0], b[2][0])),
+        mv(a, (b[0][1], b[1][1], b[2][1])),
+        mv(a, (b[0][2], b[1][2], b[2][2])),
+    )
+
+
+@njit(**_JIT)
+def axes_frame(primary, secondary):  # type: ignore[no-untyped-def]
+    """The rotation whose columns are (primary, secondary made orthogonal, their cross), as
+    geometry.axes_frame (a secondary along the primary: any perpendicular)."""
+    x = unit(primary)
+    z = cross(x, secondary)
+    if norm(z) < 1e-9:
+        spare = (1.0, 0.0, 0.0) if abs(x[0]) < 0.9 else (0.0, 1.0, 0.0)
+        z = cross(x, spare)
+    z = unit(z)
+    y = cross(z, x)
+    return (x, y, z)
+
+
+# ---------------------------------------------------------------------------------- joint angles
+@njit(**_JIT)
+def _wrap(a):  # type: ignore[no-untyped-def]
+    """``a`` (within a turn of (-pi, pi]) in (-pi, pi]."""
+    if a > math.pi:
+        return a - 2.0 * math.pi
+    if a <= -math.pi:
+        return a + 2.0 * math.pi
+    return a
+
+
+@njit(**_JIT)
+def _entry(m, r, c):  # type: ignore[no-untyped-def]
+    return m[c][r]
+
+
+@njit(**_JIT)
+def euler_split(q, i, j, k):  # type: ignore[no-untyped-def]
+    """Intrinsic Euler angles about axes ``i, j, k`` (0 X, 1 Y, 2 Z) of ``q``, the middle one in
+    [-pi/2, pi/2], as rotations.to_euler without the unwrapping."""
+    m = q_to_m(q)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0
+    cos_middle = math.hypot(_entry(m, i, i), _entry(m, i, j))
+    if cos_middle < 1e-9:  # gimbal lock: the third angle is 0
+        middle = math.atan2(sign * _entry(m, i, k), cos_middle)
+        first = math.atan2(sign * _entry(m, k, j), _entry(m, j, j))
+        return (first, middle, 0.0)
+    return (
+        math.atan2(-sign * _entry(m, j, k), _entry(m, k, k)),
+        math.atan2(sign * _entry(m, i, k), cos_middle),
+        math.atan2(-sign * _entry(m, i, j), _entry(m, i, i)),
+    )
+
+
+@njit(**_JIT)
+def _outside(a, low, high):  # type: ignore[no-untyped-def]
+    total = 0.0
+    for n in range(3):
+        total += max(a[n] - high[n], 0.0) + max(low[n] - a[n], 0.0)
+    return total
+
+
+def joint_spec(axes: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A joint's Euler order, signs and limits in Euler terms, for :func:`joint_angles`, from its
+    DOF ``axes`` ``(K, 3)`` (signed coordinate axes, outermost first) and ``lower``/``upper``
+    limits ``(K,)``: letters ``(3,)`` (0 X, 1 Y, 2 Z), signs ``(3,)``, low and high ``(3,)`` (a
+    universal joint's dropped third angle limited to 0)."""
+    letters = np.zeros(3, dtype=np.int64)
+    signs = np.ones(3)
+    low = np.zeros(3)
+    high = np.zeros(3)
+    count = len(axes)
+    for n in range(count):
+        k = int(np.argmax(np.abs(axes[n])))
+        letters[n] = k
+        signs[n] = 1.0 if axes[n, k] >= 0.0 else -1.0
+        a, b = signs[n] * lower[n], signs[n] * upper[n]
+        low[n], high[n] = min(a, b), max(a, b)
+    if count == 2:
+        letters[2] = next(c for c in range(3) if c not in letters[:2])
+    if count == 1:
+        letters[:] = (int(np.argmax(np.abs(axes[0]))), 0, 0)
+    return letters, signs, low, high
+
+
+@njit(**_JIT)
+def joint_angles(q, axis, letters, signs, low, high, count):  # type: ignore[no-untyped-def]
+    """The ``count`` (1 to 3) DOF angles of a local rotation ``q``, as a 3-tuple (unused entries
+    0): joints.split_angles with ``limits``. ``axis``: the hinge's axis (count 1); ``letters``,
+    ``signs``, ``low``, ``high``: from :func:`joint_spec`. Of the two Euler solutions the one
+    nearer the limits is taken."""
+    if count == 1:
+        twist = 2.0 * math.atan2(q[1] * axis[0] + q[2] * axis[1] + q[3] * axis[2], q[0])
+        return (_wrap(twist), 0.0, 0.0)  # 2 atan2 lies in (-2 pi, 2 pi]
+    first = euler_split(q, letters[0], letters[1], letters[2])  # each in (-pi, pi] already
+    e = first
+    second = (_wrap(e[0] + math.pi), _wrap(math.pi - e[1]), _wrap(e[2] + math.pi))
+    chosen = second if _outside(second, low, high) < _outside(first, low, high) else first
+    return (signs[0] * chosen[0], signs[1] * chosen[1], (signs[2] * chosen[2]) if count == 3 else 0.0)
+
+
+@njit(**_JIT)
+def compose_angles(angles, axes, count):  # type: ignore[no-untyped-def]
+    """The local rotation of DOF ``angles`` (3-tuple) about ``axes`` ``(count, 3)``, outermost first."""
+    q = (1.0, 0.0, 0.0, 0.0)
+    for n in range(count):
+        q = qmul(q, q_from_axis_angle((axes[n, 0], axes[n, 1], axes[n, 2]), angles[n]))
+    return q
+
+
+# ---------------------------------------------------------------------------- forward kinematics
+@njit(**_JIT)
+def forward_kinematics_kernel(parents, local_rot, local_pos, world_pos, world_rot):  # type: ignore[no-untyped-def]
+    """World positions ``(F, J, 3)`` and rotations ``(F, J, 4)`` into ``world_pos`` and
+    ``world_rot`` from local rotations ``(F, J, 4)`` and translations ``(F, J, 3)``; parents come
+    before their children."""
+    frames, joints = local_rot.shape[0], local_rot.shape[1]
+    for f in range(frames):
+        for j in range(joints):
+            q = (local_rot[f, j, 0], local_rot[f, j, 1], local_rot[f, j, 2], local_rot[f, j, 3])
+            t = (local_pos[f, j, 0], local_pos[f, j, 1], local_pos[f, j, 2])
+            p = parents[j]
+            if p >= 0:
+                pq = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
+                t = add((world_pos[f, p, 0], world_pos[f, p, 1], world_pos[f, p, 2]), qrot(pq, t))
+                q = qmul(pq, q)
+            for c in range(4):
+                world_rot[f, j, c] = q[c]
+            for c in range(3):
+                world_pos[f, j, c] = t[c]
+
+
+@njit(**_JIT)
+def end_sites_kernel(world_pos, world_rot, site_parents, site_offsets, out):  # type: ignore[no-untyped-def]
+    """World end-site positions ``(F, E, 3)`` into ``out`` from world joint positions ``(F, J, 3)``
+    and rotations ``(F, J, 4)``, each site ``site_offsets`` ``(E, 3)`` from its parent joint."""
+    for f in range(world_pos.shape[0]):
+        for e in range(site_parents.shape[0]):
+            p = site_parents[e]
+            q = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
+            v = add((world_pos[f, p, 0], world_pos[f, p, 1], world_pos[f, p, 2]), qrot(q, (site_offsets[e, 0], site_offsets[e, 1], site_offsets[e, 2])))
+            for c in range(3):
+                out[f, e, c] = v[c]

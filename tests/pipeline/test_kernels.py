@@ -1,0 +1,68 @@
+"""The compiled per-frame kernels agree with the NumPy functions they stand in for."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap.pipeline import kernels as k
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.joints import compose_angles, split_angles
+
+RNG = np.random.default_rng(3)
+QUATS = rot.normalize(RNG.normal(size=(300, 4)))
+
+
+def test_quaternion_and_matrix_math_match_rotations() -> None:
+    v = RNG.normal(size=(300, 3))
+    for q, p, x in zip(QUATS, QUATS[::-1], v):
+        q_t, p_t, x_t = tuple(q), tuple(p), tuple(x)
+        np.testing.assert_allclose(k.qmul(q_t, p_t), rot.multiply(q, p), atol=1e-14)
+        np.testing.assert_allclose(k.qrot(q_t, x_t), rot.rotate(q, x), atol=1e-13)
+        m = k.q_to_m(q_t)
+        np.testing.assert_allclose(np.array(m).T, rot.to_matrix(q), atol=1e-14)  # columns
+        np.testing.assert_allclose(k.m_to_q(m), rot.from_matrix(rot.to_matrix(q)), atol=1e-12)
+
+
+def test_axes_frame_matches_the_geometry_module() -> None:
+    from mocap.stages.map.geometry import axes_frame
+
+    a, b = RNG.normal(size=(200, 3)), RNG.normal(size=(200, 3))
+    b[:20] = a[:20] * 2.0  # secondary along the primary: the spare axis
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.array(k.axes_frame(tuple(x), tuple(y))).T, axes_frame(x, y), atol=1e-12)
+
+
+@pytest.mark.parametrize("axes", [[[1, 0, 0], [0, -1, 0], [0, 0, -1]], [[0, 0, 1], [1, 0, 0], [0, 1, 0]], [[-1, 0, 0], [0, 0, 1]], [[0, -1, 0]]])
+def test_joint_angles_match_split_angles_with_limits(axes: list[list[float]]) -> None:
+    dof_axes = np.array(axes, dtype=np.float64)
+    count = len(dof_axes)
+    lower, upper = -np.linspace(0.5, 1.7, count), np.linspace(0.3, 1.5, count)
+    expected = split_angles(QUATS[:, None], np.zeros(count, dtype=int), dof_axes, limits=(lower, upper))
+    letters, signs, low, high = k.joint_spec(dof_axes, lower, upper)
+    for q, want in zip(QUATS, expected):
+        got = k.joint_angles(tuple(q), dof_axes[0], letters, signs, low, high, count)
+        np.testing.assert_allclose(got[:count], want, atol=1e-9)
+        back = k.compose_angles(got, dof_axes, count)
+        np.testing.assert_allclose(back, compose_angles(want[None], np.zeros(count, dtype=int), dof_axes, 1)[0, 0], atol=1e-9)
+
+
+def test_forward_kinematics_matches_joint_by_joint_quaternion_products() -> None:
+    from mocap.pipeline.kinematics import _chain
+
+    parents = (-1, 0, 1, 1, 0, 4, 5, 2)
+    local = rot.normalize(RNG.normal(size=(40, 8, 4)))
+    pos = RNG.normal(size=(40, 8, 3))
+    world_pos, world_rot = _chain(parents, local, pos)
+    want_pos, want_rot = np.empty_like(pos), np.empty_like(local)
+    for j, p in enumerate(parents):
+        if p < 0:
+            want_rot[:, j], want_pos[:, j] = local[:, j], pos[:, j]
+        else:
+            want_rot[:, j] = rot.multiply(want_rot[:, p], local[:, j])
+            want_pos[:, j] = want_pos[:, p] + rot.rotate(want_rot[:, p], pos[:, j])
+    np.testing.assert_allclose(world_pos, want_pos, atol=1e-12)
+    np.testing.assert_allclose(world_rot, want_rot, atol=1e-12)
+    # One pose (the rest pose's shape) as well as a clip's frames.
+    one_pos, one_rot = _chain(parents, local[0], pos[0])
+    np.testing.assert_allclose(one_pos, want_pos[0], atol=1e-12)
