@@ -203,7 +203,16 @@ def _plots(timeline: Mapping[str, Any]) -> str:
     if hip:
         out.append(_plot("Hip height", t, hip, "m", spans=spans, marks=marks))
     if timeline.get("root_assist_n"):
-        out.append(_plot("Root assist force", t, {"force": timeline["root_assist_n"]}, "N", spans=spans, marks=marks))
+        weight = timeline.get("body_weight_n")
+        if weight:  # in body weights, against the body-weight line: how much of the body the assist carries
+            series = {"assist": [v / weight for v in timeline["root_assist_n"]]}
+            for part in ("vertical", "horizontal"):
+                if timeline.get(f"root_assist_{part}_n"):
+                    series[part] = [v / weight for v in timeline[f"root_assist_{part}_n"]]
+            series["body weight"] = [1.0] * len(t)
+            out.append(_plot("Root assist force, in body weights", t, series, "x weight", spans=spans, marks=marks))
+        else:
+            out.append(_plot("Root assist force", t, {"force": timeline["root_assist_n"]}, "N", spans=spans, marks=marks))
     return "".join(out)
 
 
@@ -268,7 +277,8 @@ def clip_page(report: Mapping[str, Any], timeline: Mapping[str, Any] | None = No
             ("max penetration", _fmt(tracking.get("max_penetration_m"), 1000.0, 1, " mm")),
             ("lowest hip / reference", _fmt(tracking.get("hip_height_ratio_min"), digits=2)),
             ("head impact speed", _fmt(tracking.get("head_impact_speed"), digits=2, unit=" m/s")),
-            ("root assist", f'{_fmt(assist.get("impulse_Ns"), digits=1)} N s, {_fmt(assist.get("mean_fraction_of_weight"), 100.0, 1)} % of body weight on the mean'),
+            ("root assist", f'{_fmt(assist.get("impulse_Ns"), digits=1)} N s, {_fmt(assist.get("mean_fraction_of_weight"), 100.0, 1)} % of body weight on the mean, '
+                            f'{_fmt(assist.get("peak_fraction_of_weight"), 100.0, 0)} % at its peak, acting on {_fmt(assist.get("acting_fraction_of_ticks"), 100.0, 0)} % of the ticks'),
             ("first ground contacts", ", ".join(f"{_e(b)} {s:.2f} s" for b, s in (tracking.get("first_ground_contact") or {}).items()) or "-"),
             ("engine", f'MuJoCo {_e(tracking.get("mujoco_version", ""))}, {_fmt(tracking.get("timestep"), 1000.0, 1)} ms step, {_fmt(tracking.get("control_rate"), digits=0)} Hz control'),
         ]

@@ -6,7 +6,10 @@
      "hip_height_m": {"simulated": [...], "reference": [...]},
      "segment_error_m": {segment: [...]},           mean distance of its joints from the
                                                     reference's, relative to the hip (m)
-     "root_assist_n": [...] or null,
+     "root_assist_n": [...] or null,               the root assist's force (N); and its parts,
+     "root_assist_vertical_n": [...],               when the trace has them
+     "root_assist_horizontal_n": [...],
+     "body_weight_n": N or null,                    the character's weight, for the plot's line
      "level": [1|2|3, ...] or null,
      "contacts": [{"bone": name, "start": s, "end": s}, ...],   bones other than the feet on the ground
      "foot_contacts": [{"bone": ..., "start": s, "end": s}, ...],
@@ -83,6 +86,9 @@ def timeline(simulated: Motion, reference: Motion | None, trace: Trace | None, t
         trace_rows = _trace_rows(trace, times)
         if "assist_force_n" in trace.series:
             out["root_assist_n"] = [round(float(v), 2) for v in np.asarray(trace.series["assist_force_n"])[trace_rows]]
+            for part in ("vertical", "horizontal"):
+                if f"assist_{part}_n" in trace.series:
+                    out[f"root_assist_{part}_n"] = [round(float(v), 2) for v in np.asarray(trace.series[f"assist_{part}_n"])[trace_rows]]
         levels = level_at(trace, times)
         if levels is not None:
             out["level"] = levels.tolist()
@@ -94,4 +100,5 @@ def timeline(simulated: Motion, reference: Motion | None, trace: Trace | None, t
     tracking = dict(tracking or {})
     out["perturbations"] = list(tracking.get("perturbations", []))
     out["fall"] = tracking.get("fall")
+    out["body_weight_n"] = tracking.get("body_weight_n")
     return out

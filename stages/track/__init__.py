@@ -26,10 +26,10 @@ import numpy as np
 from mocap.pipeline import contact
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.artifacts import Report, Trace
+from mocap.pipeline.assets import Asset, asset_digest, packaged
 from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
 from mocap.pipeline.errors import ConfigError, StageError
 from mocap.pipeline.motion import Motion
-from mocap.pipeline.assets import Asset, asset_digest, packaged
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
 
@@ -246,8 +246,8 @@ class TrackStage(Stage):
         from .balance import BalanceMonitor
         from .body import build_character
         from .output import to_motion
-        from .reference import build_reference
-        from .simulate import Assist, Grip, Levels, Unstable, simulate
+        from .reference import MAX_JOINT_SPEED_RAD_S, build_reference
+        from .simulate import Assist, Grip, Levels, Thrown, Unstable, simulate
 
         motion: Motion = inputs["rig"] if "rig" in inputs else inputs["source"]
         rig = load_rig(config.rig)
@@ -285,6 +285,8 @@ class TrackStage(Stage):
                 break
             except Unstable as exc:
                 if timestep <= _MIN_RETRY_TIMESTEP:
+                    if isinstance(exc, Thrown):  # a thrown body is never a result: no motion is written
+                        raise StageError(str(exc)) from None
                     raise StageError(f"{exc}; lower stages.track.timestep, the perturbations' forces or stages.track.kp_scale") from None
                 context.warn(f"{exc} with a {timestep * 1000:g} ms step; simulated again with {timestep * 500:g} ms")
                 nstep *= 2
@@ -297,9 +299,15 @@ class TrackStage(Stage):
         for bone, count in zip(character.bones, np.bincount(character.dof_bone, weights=reference.clamped, minlength=len(character.bones))):
             if count:
                 context.warn(f"track: the reference of {bone} left its joint limits on {int(count)} control ticks (clamped)")
+        for bone, count in zip(character.bones, np.bincount(character.dof_bone, weights=reference.jumps, minlength=len(character.bones))):
+            if count:
+                context.warn(f"track: the reference of {bone} jumps (turns faster than {MAX_JOINT_SPEED_RAD_S:g} rad/s) on {int(count)} "
+                             "control ticks; played back at that speed")
         trace = Trace(
             dt_s=reference.dt,
-            series={"level": result.level_per_tick.astype(np.int8), "assist_force_n": result.assist_force_n, "ground_contact": result.ground_contact},
+            series={"level": result.level_per_tick.astype(np.int8), "assist_force_n": result.assist_force_n,
+                    "assist_vertical_n": result.assist_vertical_n, "assist_horizontal_n": result.assist_horizontal_n,
+                    "ground_contact": result.ground_contact},
             columns={"ground_contact": character.bones},
         )
         # The motion that was tracked, kept for the preview's ghost and plots (without its mesh).
@@ -351,8 +359,26 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
         "foot_skate_ticks": len(skate),
         "max_penetration_m": round(result.max_penetration_m, 6),
         "hip_height_ratio_min": round(float(np.min(sim[:, 0, 2] / np.maximum(ref[:, 0, 2], 1e-6))), 4),
-        "root_assist": {
-            "impulse_Ns": round(result.assist_impulse_ns, 3),
-            "mean_fraction_of_weight": round(result.assist_force_mean_n / weight, 4),
-        },
+        "body_weight_n": round(weight, 3),
+        "root_assist": _assist_report(result, weight),
+    }
+
+
+#: The assist acts on a tick when its force is above this fraction of body weight.
+ASSIST_ACTING_FRACTION = 0.01
+
+
+def _assist_report(result: Any, weight: float) -> dict[str, Any]:
+    """The root assist as fractions of body weight: mean and peak of its force (the peak outside
+    falls: at level 3 it lets go), the means of its vertical and horizontal parts, and the share
+    of the ticks it acts on."""
+    force = np.asarray(result.assist_force_n) / weight
+    upright = force[np.asarray(result.level_per_tick) < 3]
+    return {
+        "impulse_Ns": round(result.assist_impulse_ns, 3),
+        "mean_fraction_of_weight": round(result.assist_force_mean_n / weight, 4),
+        "peak_fraction_of_weight": round(float(upright.max()), 4) if upright.size else 0.0,
+        "vertical_mean_fraction_of_weight": round(float(np.mean(result.assist_vertical_n)) / weight, 4) if force.size else 0.0,
+        "horizontal_mean_fraction_of_weight": round(float(np.mean(result.assist_horizontal_n)) / weight, 4) if force.size else 0.0,
+        "acting_fraction_of_ticks": round(float(np.mean(force > ASSIST_ACTING_FRACTION)), 4) if force.size else 0.0,
     }

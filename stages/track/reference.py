@@ -21,7 +21,11 @@ from mocap.pipeline.motion import Motion
 
 from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
 
-__all__ = ["Reference", "body_positions", "build_reference", "frame_targets", "joint_angles", "model_states"]
+#: Joint speed (rad/s) above which a reference's hinge is taken to jump rather than move: faster
+#: than a boxer's elbow (about 25 rad/s) with room to spare.
+MAX_JOINT_SPEED_RAD_S = 40.0
+
+__all__ = ["MAX_JOINT_SPEED_RAD_S", "Reference", "body_positions", "build_reference", "frame_targets", "joint_angles", "model_states"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,8 @@ class Reference:
         root_quat: ``(T, 4)`` root orientation (w, x, y, z), MuJoCo frame.
         root_vel: ``(T, 3)`` root linear velocity.
         clamped: ``(D,)`` number of ticks each hinge's reference was outside its limits.
+        jumps: ``(D,)`` number of ticks each hinge's reference turned faster than
+            :data:`MAX_JOINT_SPEED_RAD_S` (a jump in the motion); its ``qdot`` is capped there.
         body_pos: ``(T, B, 3)`` world positions of the bone bodies' origins on the reference.
     """
 
@@ -48,6 +54,7 @@ class Reference:
     root_quat: np.ndarray
     root_vel: np.ndarray
     clamped: np.ndarray
+    jumps: np.ndarray
     body_pos: np.ndarray
 
     @property
@@ -118,11 +125,16 @@ def build_reference(motion: Motion, character: Character, control_rate_hz: float
     q = np.clip(q, character.lower, character.upper)
     qdot = np.zeros_like(q)
     qdot[1:] = (q[1:] - q[:-1]) / dt
+    # A jump in the motion (a joint that turns half a turn in a frame) is not a movement to play
+    # back at its speed: the servos' velocity targets and the level-1 playback, whose momentum the
+    # root takes up, would throw the body. Its speed is capped; the pose still follows.
+    jumps = np.sum(np.abs(qdot) > MAX_JOINT_SPEED_RAD_S, axis=0)
+    np.clip(qdot, -MAX_JOINT_SPEED_RAD_S, MAX_JOINT_SPEED_RAD_S, out=qdot)
     qddot = np.zeros_like(q)
     qddot[1:-1] = (q[2:] - 2 * q[1:-1] + q[:-2]) / (dt * dt)
     vel = np.zeros_like(pos)
     vel[1:] = (pos[1:] - pos[:-1]) / dt
     if ticks > 1:
         qdot[0], vel[0] = qdot[1], vel[1]
-    return Reference(dt=dt, q=q, qdot=qdot, qddot=qddot, root_pos=pos, root_quat=quat, root_vel=vel, clamped=clamped,
+    return Reference(dt=dt, q=q, qdot=qdot, qddot=qddot, root_pos=pos, root_quat=quat, root_vel=vel, clamped=clamped, jumps=jumps,
                      body_pos=body_positions(character, model_states(character, pos, quat, q)))

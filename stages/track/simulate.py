@@ -41,11 +41,23 @@ from .balance import heading_frame, way
 from .body import Character, set_assist, set_gains
 from .reference import Reference
 
-__all__ = ["Push", "Assist", "Grip", "Levels", "Result", "Unstable", "simulate"]
+__all__ = ["Push", "Assist", "Grip", "Levels", "Result", "Unstable", "Thrown", "simulate"]
 
 
 class Unstable(StageError):
     """The physics blew up (MuJoCo reset the state); the stage may try a smaller step."""
+
+
+class Thrown(Unstable):
+    """The body was thrown: its hip rose far above the reference's highest, or it moved far faster
+    than the reference ever does. No body does that by itself; the stage may try a smaller step
+    and, if it is thrown again, the clip fails."""
+
+
+#: How far the hip may rise above the reference's highest hip (m) before the body counts as thrown.
+THROWN_RISE_M = 0.25
+#: How much faster than the reference's fastest the pelvis may move (m/s) before it counts as thrown.
+THROWN_EXTRA_SPEED_M_S = 6.0
 
 
 UPPER_SEGMENTS = ("head", "left_arm", "right_arm")
@@ -135,6 +147,8 @@ class Result:
     peak_deviation: dict[str, float] = field(default_factory=dict)  # segment -> largest v_d (rad/s)
     ground_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))  # (T, B) bone on the ground
     assist_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the root assist's force
+    assist_vertical_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) its vertical part (up positive)
+    assist_horizontal_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its horizontal part
 
 
 def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
@@ -151,6 +165,18 @@ def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
             mujoco.set_mju_user_warning(previous)
 
     return quiet
+
+
+def _check_not_thrown(data: mujoco.MjData, t: float, highest_hip: float, fastest: float) -> None:
+    """Raise :class:`Thrown` when the pelvis is far above the reference's highest or far faster
+    than ``fastest`` (the reference's fastest, plus what the pushes add; MuJoCo's frame: +Z up;
+    the root slides are qpos/qvel 0-2)."""
+    rise = float(data.qpos[2]) - highest_hip
+    vx, vy, vz = data.qvel[:3].tolist()
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if rise > THROWN_RISE_M or speed > fastest + THROWN_EXTRA_SPEED_M_S:
+        raise Thrown(f"track: the body was thrown at {t:.2f} s (hip {max(rise, 0.0):.2f} m above the reference's highest, "
+                     f"moving at {speed:.1f} m/s)")
 
 
 @_quiet_mujoco
@@ -225,6 +251,12 @@ def simulate(
     result.level_per_tick = np.ones(ticks, dtype=int)
     result.ground_contact = np.zeros((ticks, model.nbody - 1), dtype=bool)
     result.assist_force_n = np.zeros(ticks)
+    result.assist_vertical_n = np.zeros(ticks)
+    result.assist_horizontal_n = np.zeros(ticks)
+    highest_hip = float(reference.root_pos[:, 2].max())
+    # The pushes' own impulses may speed the body up that much more (a user's blow is not a throw).
+    fastest = float(np.linalg.norm(reference.root_vel, axis=1).max()) if ticks else 0.0
+    fastest += sum(float(np.linalg.norm(p.force_world)) * p.duration for p in pushes) / character.total_mass_kg
     active: dict[str, float] = {}  # segment -> time its deviation settled (-1 while unsettled)
     torso_on = False
     level = 1
@@ -384,6 +416,9 @@ def simulate(
             impulse += norm * dt
             force_sum += norm
             result.assist_force_n[tick] = norm
+            result.assist_vertical_n[tick] = fz
+            result.assist_horizontal_n[tick] = math.sqrt(fx * fx + fy * fy)
+        _check_not_thrown(data, t + dt, highest_hip, fastest)
         result.qpos[tick] = data.qpos
         result.level_per_tick[tick] = level
         if data.ncon:  # first ground touch per bone, feet on the ground, penetration

@@ -108,6 +108,13 @@ def test_every_report_page_loads_clean_with_its_plots(preview_batch: Path, brows
     timeline = json.loads((preview_batch / clip / "preview" / "timeline.json").read_text())
     hip = browser.find_elements(By.CSS_SELECTOR, 'section.plots svg[aria-label="Hip height"] polyline')[0]
     assert len(hip.get_attribute("points").split()) == len(timeline["t"])
+    # The root assist in body weights: its force, vertical and horizontal parts, and the flat
+    # body-weight line it is read against.
+    assist = browser.find_elements(By.CSS_SELECTOR, 'section.plots svg[aria-label="Root assist force, in body weights"] polyline')
+    assert len(assist) == 4
+    weight_line = {point.split(",")[1] for point in assist[-1].get_attribute("points").split()}
+    assert len(weight_line) == 1
+    assert len({point.split(",")[1] for point in assist[0].get_attribute("points").split()}) > 10  # the force varies
     mapping_rows = browser.find_elements(By.CSS_SELECTOR, "section table tbody tr")
     if report.get("mapping"):
         assert len(mapping_rows) >= 15  # one per mapped rig bone

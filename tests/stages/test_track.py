@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -12,6 +13,8 @@ import pytest
 
 from mocap.converters.bvh import read_bvh
 from mocap.pipeline import ConfigError, ReadOptions, StageContext, world_positions
+from mocap.pipeline import rotations as rot
+from mocap.pipeline.errors import StageError
 from mocap.pipeline.kinematics import forward_kinematics
 from mocap.pipeline.rig import load_rig
 from mocap.pipeline.schema import build_config
@@ -179,7 +182,17 @@ def test_pipeline_reports_tracking(tmp_path: Path) -> None:
                 "head_impact_speed", "mpjpe_m", "foot_skate_cm_s", "max_penetration_m", "root_assist"):
         assert key in tracking, key
     assert tracking["engine"] == "mujoco" and tracking["mujoco_version"] == mujoco.__version__
-    assert set(tracking["root_assist"]) == {"impulse_Ns", "mean_fraction_of_weight"}
+    assist = tracking["root_assist"]
+    assert set(assist) == {"impulse_Ns", "mean_fraction_of_weight", "peak_fraction_of_weight", "vertical_mean_fraction_of_weight",
+                           "horizontal_mean_fraction_of_weight", "acting_fraction_of_ticks"}
+    # The parts and the peak are consistent with the mean, and the mean with the impulse over the clip.
+    assert 0.0 < assist["mean_fraction_of_weight"] <= assist["peak_fraction_of_weight"]
+    assert abs(assist["vertical_mean_fraction_of_weight"]) <= assist["mean_fraction_of_weight"] + 1e-4
+    assert assist["horizontal_mean_fraction_of_weight"] <= assist["mean_fraction_of_weight"] + 1e-4
+    assert 0.0 < assist["acting_fraction_of_ticks"] <= 1.0
+    duration = report["motion"]["duration_s"]
+    assert assist["impulse_Ns"] == pytest.approx(assist["mean_fraction_of_weight"] * tracking["body_weight_n"] * duration, rel=0.02)
+    assert tracking["body_weight_n"] == pytest.approx(70.9 * 9.81, rel=1e-4)
     (exported,) = read_bvh(tmp_path / "out" / "walk" / "walk.bvh")
     assert exported.num_frames == 401
 
@@ -276,17 +289,23 @@ def test_random_pushes_repeat_with_their_seed(walk) -> None:  # type: ignore[no-
     assert sum(level["level"] == 2 for level in first["levels"]) >= 3  # each push is felt
 
 
-def test_an_unstable_simulation_runs_again_with_a_finer_step_and_leaves_no_log_file(walk, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+def test_an_unstable_or_thrown_simulation_runs_again_with_a_finer_step_and_leaves_no_log_file(walk, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.chdir(tmp_path)
     # Servo stiffness is integrated implicitly: gains a hundred times too stiff and barely damped
     # (which blew up an explicit-stiffness integrator with 5 ms steps) stay stable.
     _, report, warnings = run_track(walk, kp_scale=100.0, kd_scale=0.001)
     assert report["timestep"] == 0.005 and not any("unstable" in w for w in warnings)
     # A 6 kN s blow (a hundred times a hard shove) on the torso does blow up with 5 ms steps.
+    # The body is thrown before the numbers blow up: it is simulated again with finer steps and,
+    # thrown again at each, the clip has no result and a one-line reason.
     blow = {"time": 1.0, "body": "torso", "force": [0.0, -3.0e5, 0.0], "duration": 0.02}
-    _, report, warnings = run_track(walk, perturbations=[blow])
-    assert any(re.match(r"track: the simulation went unstable at t=1\.\d+ s .* with a 5 ms step; simulated again with 2\.5 ms", w) for w in warnings)
-    assert report["timestep"] < 0.005
+    warnings: list[str] = []
+    config = build_config(TrackConfig, {"perturbations": [blow]}, "stages.track")
+    with pytest.raises(StageError) as raised:
+        TrackStage().run({"source": walk}, config, StageContext(clip="walk", input_path=WALK, warn=warnings.append))
+    assert any(re.match(r"track: the body was thrown at 1\.\d+ s .* with a 5 ms step; simulated again with 2\.5 ms", w) for w in warnings)
+    assert any(w.endswith("with a 1.25 ms step; simulated again with 0.625 ms") for w in warnings)
+    assert re.fullmatch(r"track: the body was thrown at 1\.\d\d s \(hip \d\.\d\d m above the reference's highest, moving at [\d.]+ m/s\)", str(raised.value))
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
@@ -317,3 +336,48 @@ def test_mapped_real_mocap_tracks_without_falling(name: str) -> None:
     assert [level["level"] for level in report["levels"]] == [1]
     assert report["hip_height_ratio_min"] >= 0.7
     assert report["first_ground_contact"] == {}  # only the feet touched the ground
+
+
+def test_a_thrown_body_fails_the_clip_with_one_line_and_writes_no_motion(tmp_path: Path) -> None:
+    # A blow from below (600 N s up the trunk) launches the body far above anything the walk does:
+    # no body does that by itself, so the clip fails, at every step, and the batch goes on.
+    blow = tmp_path / "blow.toml"
+    blow.write_text('[[stages.track.perturbations]]\ntime = 1.0\nbody = "torso"\nforce = [0.0, 3000.0, 0.0]\nduration = 0.2\n')
+    other = tmp_path / "in"
+    other.mkdir()
+    (other / "walk.bvh").write_bytes(WALK.read_bytes())
+    (other / "again.bvh").write_bytes(WALK.read_bytes())
+    out = tmp_path / "out"
+    result = run_cli("run", other / "walk.bvh", "-o", out, "--no-cache", "-j", "1", "-c", blow,
+                     "--set", 'pipeline.stages=["import","track","export"]')
+    assert result.returncode != 0
+    summary = json.loads((out / "summary.json").read_text())
+    (failure,) = summary["failures"]
+    assert re.fullmatch(r"track: the body was thrown at 1\.\d\d s \(hip \d\.\d\d m above the reference's highest, moving at [\d.]+ m/s\)", failure["reason"])
+    assert not (out / "walk" / "walk.bvh").exists()
+    assert "Traceback" not in result.stderr
+    # The same walk without the blow is tracked.
+    result = run_cli("run", other / "again.bvh", "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","track","export"]')
+    assert result.returncode == 0 and (out / "again" / "again.bvh").exists()
+
+
+def test_a_jump_in_the_reference_is_not_played_back_at_its_speed(walk) -> None:  # type: ignore[no-untyped-def]
+    from mocap.stages.track.reference import MAX_JOINT_SPEED_RAD_S
+
+    character = build_character(load_rig(), timestep_s=0.005)
+    rotations = np.array(walk.local_rotations_quat_wxyz)
+    arm = list(walk.skeleton.names).index("right_upper_arm")
+    frame = walk.num_frames // 2
+    flipped = rotations.copy()
+    # Half a turn about the arm's own axis on one frame: a glitch, not a movement.
+    flipped[frame:, arm] = rot.multiply(rotations[frame:, arm], np.array([0.0, 1.0, 0.0, 0.0]))
+    glitch = dataclasses.replace(walk, local_rotations_quat_wxyz=flipped)
+    clean, jumped = build_reference(walk, character, 100.0), build_reference(glitch, character, 100.0)
+    assert clean.jumps.sum() == 0
+    arm_dofs = np.flatnonzero(character.dof_bone == character.bones.index("right_upper_arm"))
+    assert jumped.jumps[arm_dofs].sum() >= 1 and jumped.jumps.sum() == jumped.jumps[arm_dofs].sum()
+    assert np.abs(jumped.qdot).max() <= MAX_JOINT_SPEED_RAD_S
+    assert np.abs(clean.qdot).max() < MAX_JOINT_SPEED_RAD_S  # a real walk never comes near the cap
+    warnings: list[str] = []
+    TrackStage().run({"source": glitch}, TrackConfig(), StageContext(clip="walk", input_path=WALK, warn=warnings.append))
+    assert any(w.startswith("track: the reference of right_upper_arm jumps (turns faster than 40 rad/s)") for w in warnings)
