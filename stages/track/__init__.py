@@ -92,6 +92,11 @@ class TrackConfig:
             is tracked physically too (level 2).
         settle_threshold, settle_time: a segment returns to level 1 after its deviation stayed below
             settle_threshold (rad/s) for settle_time seconds.
+        leg_support: the fraction of body weight the stance legs carry by their own joint torques
+            (``.support``: through the feet's contacts, not from outside); 0 leaves it all to the
+            servos and the root assist.
+        leg_balance: the share of the root assist's pull toward the reference root that the
+            stance legs give through the floor, within friction.
         swing_friction: friction of a foot whose reference is swinging (the planted foot's is 1):
             a swinging foot that scuffs the ground slides on instead of tripping the body. 1 makes
             every foot grip alike.
@@ -116,6 +121,8 @@ class TrackConfig:
     settle_threshold: float = 0.7
     settle_time: float = 0.3
     swing_friction: float = 0.2
+    leg_support: float = 1.0
+    leg_balance: float = 0.5
     fall_style: Literal["tracked", "ragdoll"] = "tracked"
     fall_blend: float = 0.3
     falls: str = ""
@@ -227,7 +234,7 @@ class TrackStage(Stage):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
     name = "track"
-    version = "4"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure
+    version = "5"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure; 5: stance-leg support, thrown bodies, capped jumps, assist parts
     consumes = ("rig", "source")
     produces = ("rig", "tracking", "trace", "reference")
     Config = TrackConfig
@@ -266,7 +273,8 @@ class TrackStage(Stage):
                     nstep=nstep,
                     segments=SEGMENTS,
                     pushes=_pushes(perturbations, motion),
-                    assist=Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal),
+                    assist=Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal,
+                                  leg_support=config.leg_support, leg_balance=config.leg_balance),
                     levels=Levels(torso_threshold=config.torso_threshold, settle_threshold=config.settle_threshold, settle_s=config.settle_time),
                     grip=Grip(swing_friction=config.swing_friction),
                     kp_scale=config.kp_scale,

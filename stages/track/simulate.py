@@ -40,6 +40,7 @@ from mocap.pipeline.errors import StageError
 from .balance import heading_frame, way
 from .body import Character, set_assist, set_gains
 from .reference import Reference
+from .support import LegSupport
 
 __all__ = ["Push", "Assist", "Grip", "Levels", "Result", "Unstable", "Thrown", "simulate"]
 
@@ -94,6 +95,9 @@ class Assist:
     orientation_firm: float = 4.0  # the orientation stiffness's multiple while the pelvis is on its reference
     orientation_relax_m: float = 0.05  # horizontal drift at which it is back to orientation_kp
     yield_s: float = 0.6  # how long after a perturbation the horizontal pull stays off
+    leg_support: float = 0.0  # fraction of body weight the stance legs carry by their own joint torques (.support)
+    leg_balance: float = 0.0  # share of the assist's pull toward the reference root the stance legs give
+    leg_friction: float = 0.8  # the legs' horizontal push at most this times their vertical one
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -288,9 +292,16 @@ def simulate(
     foot_geoms = [int(np.flatnonzero(model.geom_bodyid == f)[0]) for f in feet]
     ground_friction, feet_friction = float(model.geom_friction[ground, 0]), model.geom_friction[foot_geoms, 0].copy()
     model.geom_friction[ground, 0] = min(ground_friction, grip.swing_friction)
+    support = LegSupport(character, weight_fraction=assist.leg_support, balance=assist.leg_balance, friction=assist.leg_friction,
+                         kp=assist_kp, kd=assist_kd)
     for tick in range(ticks):
         t = tick * dt
         model.geom_friction[foot_geoms, 0] = foot_friction[tick]
+        data.qfrc_applied[:] = 0.0
+        if level < 3 and support.active and tick > 0:
+            # Stance: the reference's foot is planted (it grips) and the foot is on the ground.
+            stance = [n for n in range(2) if foot_friction[tick, n] >= grip.friction - 1e-9 and result.ground_contact[tick - 1, feet[n] - 1]]
+            support.apply(model, data, stance, foot_friction[tick], reference.root_pos[tick], reference.root_vel[tick], bool(yielding_at[tick]))
         xfrc[:] = 0.0
         hit_now = set()
         for begin, end, push in push_ticks:

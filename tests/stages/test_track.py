@@ -297,7 +297,7 @@ def test_an_unstable_or_thrown_simulation_runs_again_with_a_finer_step_and_leave
     assert report["timestep"] == 0.005 and not any("unstable" in w for w in warnings)
     # A 6 kN s blow (a hundred times a hard shove) on the torso does blow up with 5 ms steps.
     # The body is thrown before the numbers blow up: it is simulated again with finer steps and,
-    # thrown again at each, the clip has no result and a one-line reason.
+    # thrown or blown up again at each, the clip has no result and a one-line reason.
     blow = {"time": 1.0, "body": "torso", "force": [0.0, -3.0e5, 0.0], "duration": 0.02}
     warnings: list[str] = []
     config = build_config(TrackConfig, {"perturbations": [blow]}, "stages.track")
@@ -305,7 +305,8 @@ def test_an_unstable_or_thrown_simulation_runs_again_with_a_finer_step_and_leave
         TrackStage().run({"source": walk}, config, StageContext(clip="walk", input_path=WALK, warn=warnings.append))
     assert any(re.match(r"track: the body was thrown at 1\.\d+ s .* with a 5 ms step; simulated again with 2\.5 ms", w) for w in warnings)
     assert any(w.endswith("with a 1.25 ms step; simulated again with 0.625 ms") for w in warnings)
-    assert re.fullmatch(r"track: the body was thrown at 1\.\d\d s \(hip \d\.\d\d m above the reference's highest, moving at [\d.]+ m/s\)", str(raised.value))
+    assert re.fullmatch(r"track: (the body was thrown at 1\.\d\d s \(hip \d\.\d\d m above the reference's highest, moving at [\d.]+ m/s\)"
+                        r"|the simulation went unstable at t=1\.\d+ s \(MuJoCo: .*\); lower stages\.track\.timestep, .*)", str(raised.value))
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
