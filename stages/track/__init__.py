@@ -378,8 +378,8 @@ ASSIST_ACTING_FRACTION = 0.01
 
 def _assist_report(result: Any, weight: float) -> dict[str, Any]:
     """The root assist as fractions of body weight: mean and peak of its force (the peak outside
-    falls: at level 3 it lets go), the means of its vertical and horizontal parts, and the share
-    of the ticks it acts on."""
+    falls: at level 3 it lets go), the means of its vertical and horizontal parts, the share of
+    the ticks it acts on; and the mean and peak of its orientation torque (N m)."""
     force = np.asarray(result.assist_force_n) / weight
     upright = force[np.asarray(result.level_per_tick) < 3]
     return {
@@ -389,4 +389,6 @@ def _assist_report(result: Any, weight: float) -> dict[str, Any]:
         "vertical_mean_fraction_of_weight": round(float(np.mean(result.assist_vertical_n)) / weight, 4) if force.size else 0.0,
         "horizontal_mean_fraction_of_weight": round(float(np.mean(result.assist_horizontal_n)) / weight, 4) if force.size else 0.0,
         "acting_fraction_of_ticks": round(float(np.mean(force > ASSIST_ACTING_FRACTION)), 4) if force.size else 0.0,
+        "torque_mean_nm": round(float(np.mean(result.assist_torque_nm)), 3) if force.size else 0.0,
+        "torque_peak_nm": round(float(np.max(result.assist_torque_nm)), 3) if force.size else 0.0,
     }

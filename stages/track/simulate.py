@@ -153,6 +153,7 @@ class Result:
     assist_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the root assist's force
     assist_vertical_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) its vertical part (up positive)
     assist_horizontal_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its horizontal part
+    assist_torque_nm: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its orientation torque
 
 
 def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
@@ -256,6 +257,7 @@ def simulate(
     result.ground_contact = np.zeros((ticks, model.nbody - 1), dtype=bool)
     result.assist_force_n = np.zeros(ticks)
     result.assist_vertical_n = np.zeros(ticks)
+    result.assist_torque_nm = np.zeros(ticks)
     result.assist_horizontal_n = np.zeros(ticks)
     highest_hip = float(reference.root_pos[:, 2].max())
     # The pushes' own impulses may speed the body up that much more (a user's blow is not a throw).
@@ -397,6 +399,7 @@ def simulate(
                 if tnorm > assist.max_torque_nm:
                     torque *= assist.max_torque_nm / tnorm
                 xfrc[hip, 3:] = torque
+                result.assist_torque_nm[tick] = min(tnorm, assist.max_torque_nm)
         elif fall_pose is not None and fall_from is not None:
             if fall_style == "tracked" and falls is not None:
                 tipping, lean = way(data.xmat[torso].reshape(3, 3)[:, 2], *fall_heading)  # where the trunk's up axis leans

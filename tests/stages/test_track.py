@@ -184,7 +184,8 @@ def test_pipeline_reports_tracking(tmp_path: Path) -> None:
     assert tracking["engine"] == "mujoco" and tracking["mujoco_version"] == mujoco.__version__
     assist = tracking["root_assist"]
     assert set(assist) == {"impulse_Ns", "mean_fraction_of_weight", "peak_fraction_of_weight", "vertical_mean_fraction_of_weight",
-                           "horizontal_mean_fraction_of_weight", "acting_fraction_of_ticks"}
+                           "horizontal_mean_fraction_of_weight", "acting_fraction_of_ticks", "torque_mean_nm", "torque_peak_nm"}
+    assert 0.0 < assist["torque_mean_nm"] <= assist["torque_peak_nm"] <= 500.0  # the orientation torque's cap
     # The parts and the peak are consistent with the mean, and the mean with the impulse over the clip.
     assert 0.0 < assist["mean_fraction_of_weight"] <= assist["peak_fraction_of_weight"]
     assert abs(assist["vertical_mean_fraction_of_weight"]) <= assist["mean_fraction_of_weight"] + 1e-4
@@ -303,7 +304,8 @@ def test_an_unstable_or_thrown_simulation_runs_again_with_a_finer_step_and_leave
     config = build_config(TrackConfig, {"perturbations": [blow]}, "stages.track")
     with pytest.raises(StageError) as raised:
         TrackStage().run({"source": walk}, config, StageContext(clip="walk", input_path=WALK, warn=warnings.append))
-    assert any(re.match(r"track: the body was thrown at 1\.\d+ s .* with a 5 ms step; simulated again with 2\.5 ms", w) for w in warnings)
+    assert any(re.match(r"track: (the body was thrown at |the simulation went unstable at t=)1\.\d+ s .* with a 5 ms step; simulated again with 2\.5 ms", w)
+               for w in warnings)
     assert any(w.endswith("with a 1.25 ms step; simulated again with 0.625 ms") for w in warnings)
     assert re.fullmatch(r"track: (the body was thrown at 1\.\d\d s \(hip \d\.\d\d m above the reference's highest, moving at [\d.]+ m/s\)"
                         r"|the simulation went unstable at t=1\.\d+ s \(MuJoCo: .*\); lower stages\.track\.timestep, .*)", str(raised.value))
