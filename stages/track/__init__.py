@@ -234,7 +234,7 @@ class TrackStage(Stage):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
     name = "track"
-    version = "5"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure; 5: stance-leg support, thrown bodies, capped jumps, assist parts
+    version = "6"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure; 5: stance-leg support, thrown bodies, capped jumps, assist parts; 6: the assist torque, velocity signal at 0.9 m/s
     consumes = ("rig", "source")
     produces = ("rig", "tracking", "trace", "reference")
     Config = TrackConfig

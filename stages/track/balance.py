@@ -16,7 +16,10 @@ Signals, checked every control tick:
   own sliding or pivoting feet: upright, on its feet, and pulled back by the assist;
 - the trunk tilts ``tilt_deg`` more than the reference's (pose deviation);
 - velocity deviation (the paper's signal, taken at the root): around a perturbation, the
-  pelvis's horizontal velocity is ``velocity_error_m_s`` off the reference's. A push that stops
+  pelvis's horizontal velocity is ``velocity_error_m_s`` (0.9 m/s) off the reference's. At
+  0.8 m/s, a 40 N s push from the front at two moments of the walk brushed the threshold
+  (0.81 m/s) while the body stood upright 7 cm off its path, and was taken for a fall; a strong
+  push that stops the walk still passes 0.9 m/s at once. A push that stops
   a walk is a fall even while the pelvis is still over its feet: tracking the walk on, the legs
   would only carry the body over them again.
 
@@ -80,7 +83,7 @@ class BalanceMonitor:
     drift_error_m: float = 0.6
     hip_drop_ratio: float = 0.6
     tilt_deg: float = 40.0
-    velocity_error_m_s: float = 0.8
+    velocity_error_m_s: float = 0.9
     pushed: tuple[tuple[float, float], ...] = ()  # (start, end) of each perturbation, seconds
     after_push_s: float = 1.5
     _saturated_s: float = 0.0
@@ -122,11 +125,12 @@ class BalanceMonitor:
         tilt_excess = _tilt(data.qpos[3:7]) - self._reference_tilt[tick]
         t = tick * dt
         armed = any(start <= t <= end + self.after_push_s for start, end in self.pushed)
+        deviating = armed and math.hypot(float(data.qvel[0] - reference.root_vel[tick][0]), float(data.qvel[1] - reference.root_vel[tick][1])) > self.velocity_error_m_s
         lost = (
             root_error > (self.root_error_m if armed else self.drift_error_m)
             or dropped
             or tilt_excess > self.tilt_deg
-            or (armed and math.hypot(float(data.qvel[0] - reference.root_vel[tick][0]), float(data.qvel[1] - reference.root_vel[tick][1])) > self.velocity_error_m_s)
+            or deviating
             or (armed and self._saturated_s >= self.saturation_s and (root_error > self.assist_drift_m or self._com_outside_support(data)))
         )
         return self.direction(data, tick) if lost else None
