@@ -107,7 +107,7 @@ class MapStage(Stage):
     """Map the clip onto the 18-bone rig."""
 
     name = "map"
-    version = "2"  # 2: a standing frame of the clip, not the zero pose, as the reference
+    version = "3"  # 2: a standing frame of the clip, not the zero pose, as the reference; 3: the untwist keeps a limb's twist from frame to frame
     consumes = ("source",)
     produces = ("rig", "mapping")
     Config = MapConfig

@@ -157,12 +157,19 @@ def _is_outside(a, lower, upper, b, n, tolerance):  # type: ignore[no-untyped-de
     return False
 
 
+#: Radians of direction error worth one radian of turn from the previous frame, in the untwist.
+CONTINUITY = 0.3
+
+
 @njit(cache=True, nogil=True)
-def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high):  # type: ignore[no-untyped-def]
+def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high, last, has_last):  # type: ignore[no-untyped-def]
     """Bone ``b``'s local rotation turned about its own axis, where its limits cannot take it
     (past them by more than ``tolerance``: a bone its parent put at its limit is at it), to
     the twist whose clamped rotation and best hinge angle of ``child`` leave the two directions
-    nearest the source's (``target``: the child's aimed direction in ``b``'s parent's frame)."""
+    nearest the source's (``target``: the child's aimed direction in ``b``'s parent's frame),
+    counting a turn away from the previous frame's clamped rotation ``last`` (when
+    ``has_last``) at :data:`CONTINUITY`: twists far apart can leave the directions about as near,
+    and choosing frame by frame flipped a dance's arm half a turn between two frames."""
     a = k.joint_angles(local, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
     if not _is_outside(a, lower, upper, b, count[b], tolerance):
         return local
@@ -183,6 +190,8 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
         theta = min(max(math.atan2(k.dot(k.cross(r, tt), h), k.dot(tt, r)), lower[child, 0]), upper[child, 0])
         error += k.angle(k.qrot(k.q_from_axis_angle(h, theta), along_child), seen)
         cost = error + 1e-3 * abs(-math.pi + t * (2.0 * math.pi / twists.shape[1]))
+        if has_last:
+            cost += CONTINUITY * 2.0 * math.acos(min(1.0, abs(done[0] * last[0] + done[1] * last[1] + done[2] * last[2] + done[3] * last[3])))
         if cost < best_cost:
             best_cost = cost
             best = tried
@@ -221,6 +230,7 @@ def _share(angles, b, parent_q, child_target, c, pairs, count, axes, lower, uppe
 def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets, rest_dirs, hinge, shin_of, limb_of, taker, pairs,  # type: ignore[no-untyped-def]
                     count, axes, lower, upper, letters, signs, low, high, twists, tolerance, world_q, local_out, solved, joint_pos, clamped):
     frames, bones = world.shape[0], world.shape[1]
+    previous = np.zeros((1, bones, 4))  # each joint's clamped local rotation on the frame before
     for f in range(frames):
         for b in range(bones):
             m = ((world[f, b, 0, 0], world[f, b, 1, 0], world[f, b, 2, 0]), (world[f, b, 0, 1], world[f, b, 1, 1], world[f, b, 2, 1]),
@@ -255,11 +265,15 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                 child = hinge[b]
                 if child >= 0:
                     target = k.qrot(k.qconj(parent_q), k.qrot(_q(world_q, f, child), _row(rest_dirs, child)))
-                    loc = _untwist(loc, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high)
+                    loc = _untwist(loc, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high,
+                                   _q(previous, 0, b), f > 0)
                 angles = k.joint_angles(loc, axes[b, 0], letters[b], signs[b], low[b], high[b], n)
                 if _is_outside(angles, lower, upper, b, n, tolerance):
                     clamped[b] += 1
                 angles = _clip(angles, lower, upper, b)
+                kept = k.compose_angles(angles, axes[b], n)
+                for c in range(4):
+                    previous[0, b, c] = kept[c]
                 c_b = taker[b]
                 if c_b >= 0:
                     angles = _share(angles, b, parent_q, _q(world_q, f, c_b), c_b, pairs, count, axes, lower, upper, letters, signs, low, high)

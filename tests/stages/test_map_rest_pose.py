@@ -149,7 +149,9 @@ def test_character_creator_clips_map_with_their_preset(path: Path) -> None:
     rig, report = _map(read_bvh(path)[0])
     assert report["preset"] == "character_creator" and report["confidence"] >= 0.9
     assert report["mapped"]["left_upper_leg"][0] == "CC_Base_L_Thigh" and report["mapped"]["right_upper_arm"][0] == "CC_Base_R_Upperarm"
-    assert report["direction_error_deg"]["mean"] <= 1.0 and report["direction_error_deg"]["p95"] <= 4.0
+    # (p95: the dance's arm, past its limits, keeps its twist from frame to frame rather than
+    # flipping half a turn where another twist points it a little nearer: 4.2 degrees, was 3.6.)
+    assert report["direction_error_deg"]["mean"] <= 1.0 and report["direction_error_deg"]["p95"] <= 4.5
     # Helpers (twist and share bones) are folded in, never a bone's end: the foot runs to the toe
     # base, the hand to its fingers' roots (the thumb's left out).
     assert "CC_Base_L_ThighTwist01" in report["mapped"]["left_upper_leg"]

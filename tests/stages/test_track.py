@@ -322,6 +322,11 @@ def test_an_unstable_or_thrown_simulation_runs_again_with_a_finer_step_and_leave
         "fbx/07_01_cmu.fbx",
         "fbx/09_11_cmu.fbx",
         "gltf/CesiumMan.glb",
+        "bvh_iclone/cmu_iclone_002_01_walk.bvh",
+        "bvh_iclone/cmu_iclone_002_03_run.bvh",
+        # Its mapped arm, driven past its limits, once flipped half a turn between two frames:
+        # played back, the flip threw the body.
+        "bvh_iclone/cmu_iclone_005_03_dance.bvh",
     ],
 )
 def test_mapped_real_mocap_tracks_without_falling(name: str) -> None:
