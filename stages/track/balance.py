@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from .body import Character
+from .body import ROOT_POS, ROOT_QUAT, ROOT_VEL, Character
 from .reference import Reference
 
 __all__ = ["BalanceMonitor", "heading_frame", "way"]
@@ -96,7 +96,7 @@ class BalanceMonitor:
         self._reference_tilt = [_tilt(q) for q in self.reference.root_quat]
 
     def direction(self, data: mujoco.MjData, tick: int) -> str:
-        going = (data.qpos[:3] - self.reference.root_pos[tick]) + 0.2 * (data.qvel[:3] - self.reference.root_vel[tick])
+        going = (data.qpos[ROOT_POS] - self.reference.root_pos[tick]) + 0.2 * (data.qvel[ROOT_VEL] - self.reference.root_vel[tick])
         return way(going, *heading_frame(self.reference.root_quat[tick]))[0]
 
     def _com_outside_support(self, data: mujoco.MjData) -> bool:
@@ -115,14 +115,14 @@ class BalanceMonitor:
         return bool(np.any(com < lo) or np.any(com > hi))
 
     def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, reference: Reference, tick: int, dt: float) -> str | None:
-        d = data.qpos[:3] - reference.root_pos[tick]
+        d = data.qpos[ROOT_POS] - reference.root_pos[tick]
         root_error = math.hypot(float(d[0]), float(d[1]))  # horizontal; MuJoCo's +Z is up
         dropped = data.qpos[2] < self.hip_drop_ratio * reference.root_pos[tick][2]
         force = data.actuator_force[self._nhinge :]
         limits = self.character.model.actuator_forcerange[self._nhinge :, 1]
         saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(force.tolist(), limits.tolist()))
         self._saturated_s = self._saturated_s + dt if saturated else 0.0
-        tilt_excess = _tilt(data.qpos[3:7]) - self._reference_tilt[tick]
+        tilt_excess = _tilt(data.qpos[ROOT_QUAT]) - self._reference_tilt[tick]
         t = tick * dt
         armed = any(start <= t <= end + self.after_push_s for start, end in self.pushed)
         deviating = armed and math.hypot(float(data.qvel[0] - reference.root_vel[tick][0]), float(data.qvel[1] - reference.root_vel[tick][1])) > self.velocity_error_m_s

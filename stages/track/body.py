@@ -24,7 +24,18 @@ import numpy as np
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.rig import Bone, Rig
 
-__all__ = ["TO_MUJOCO", "TO_MUJOCO_QUAT", "Character", "build_character", "set_gains", "set_assist"]
+__all__ = ["TO_MUJOCO", "TO_MUJOCO_QUAT", "ROOT_POS", "ROOT_QUAT", "ROOT_VEL", "ROOT_SPIN", "ASSIST", "ASSIST_HORIZONTAL", "ASSIST_VERTICAL",
+           "Character", "build_character", "set_gains", "set_assist"]
+
+# Named index sets of the root, whose qpos is laid out as a free joint's (three world slides, then
+# a ball joint), and of the root assist's servos (the last three actuators, on the slides).
+ROOT_POS = slice(0, 3)  #: qpos: the pelvis's position x, y, z (m, MuJoCo's frame: +Z up)
+ROOT_QUAT = slice(3, 7)  #: qpos: its orientation w, x, y, z
+ROOT_VEL = slice(0, 3)  #: qvel: its linear velocity (m/s)
+ROOT_SPIN = slice(3, 6)  #: qvel: its angular velocity (rad/s), the ball joint's DOFs
+ASSIST = slice(-3, None)  #: actuators: the assist's servos on the x, y and z slides
+ASSIST_HORIZONTAL = slice(-3, -1)  #: actuators: the x and y slides' servos
+ASSIST_VERTICAL = -1  #: actuators: the z slide's servo
 
 #: Rotation from mocap's frame (+Y up, facing +Z) to MuJoCo's (+Z up, facing +X).
 TO_MUJOCO = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -202,7 +213,7 @@ def build_character(rig: Rig, *, timestep_s: float, ground_friction: float = 1.0
     dof_adr = np.array([model.jnt_dofadr[model.joint(n).id] for n in hinge_names])
     # Gains from each joint's effective inertia in the rest pose (diagonal of the mass matrix).
     data = mujoco.MjData(model)
-    data.qpos[:3] = _mj(rig.bones[0].offset_m)  # the rest pose, standing
+    data.qpos[ROOT_POS] = _mj(rig.bones[0].offset_m)  # the rest pose, standing
     mujoco.mj_forward(model, data)
     full = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, data, full)
@@ -274,8 +285,8 @@ def set_gains(model: mujoco.MjModel, kp: np.ndarray, kd: np.ndarray) -> None:
 
 def set_assist(model: mujoco.MjModel, kp: float, kd: float, max_horizontal_n: float, max_vertical_n: float) -> None:
     """Set the root assist's servos (the last three actuators: x, y, z), force capped per axis."""
-    model.actuator_gainprm[-3:, 0] = kp
-    model.actuator_biasprm[-3:, 1] = -kp
-    model.actuator_biasprm[-3:, 2] = -kd
-    model.actuator_forcerange[-3:-1] = (-max_horizontal_n, max_horizontal_n)
-    model.actuator_forcerange[-1] = (-max_vertical_n, max_vertical_n)
+    model.actuator_gainprm[ASSIST, 0] = kp
+    model.actuator_biasprm[ASSIST, 1] = -kp
+    model.actuator_biasprm[ASSIST, 2] = -kd
+    model.actuator_forcerange[ASSIST_HORIZONTAL] = (-max_horizontal_n, max_horizontal_n)
+    model.actuator_forcerange[ASSIST_VERTICAL] = (-max_vertical_n, max_vertical_n)

@@ -10,7 +10,7 @@ from mocap.pipeline import rotations as rot
 from mocap.pipeline.joints import compose_angles
 from mocap.pipeline.motion import Motion
 
-from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
+from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, TO_MUJOCO_QUAT, Character
 from .reference import Reference, body_positions, model_states
 
 __all__ = ["to_motion", "body_positions", "reference_qpos"]
@@ -24,7 +24,7 @@ def reference_qpos(character: Character, reference: Reference) -> np.ndarray:
 def _local_rotations(character: Character, qpos: np.ndarray) -> np.ndarray:
     """Bone local rotations ``(T, B, 4)`` in MuJoCo's frame from hinge angles (root: its ball)."""
     local = compose_angles(qpos[:, character.qpos_adr], character.dof_bone, character.dof_axes, len(character.bones))
-    local[:, 0] = qpos[:, 3:7]
+    local[:, 0] = qpos[:, ROOT_QUAT]
     return local
 
 
@@ -44,7 +44,7 @@ def to_motion(character: Character, qpos: np.ndarray, tick_dt: float, template: 
     blended = rot.normalize(a * (1 - u[..., None]) + b * u[..., None])
     inverse = rot.conjugate(TO_MUJOCO_QUAT)
     ours = rot.multiply(rot.multiply(inverse, blended), TO_MUJOCO_QUAT)
-    root = (qpos[lo, :3] * (1 - u) + qpos[hi, :3] * u) @ TO_MUJOCO  # back to mocap's frame
+    root = (qpos[lo, ROOT_POS] * (1 - u) + qpos[hi, ROOT_POS] * u) @ TO_MUJOCO  # back to mocap's frame
     return Motion(
         name=template.name,
         skeleton=template.skeleton,

@@ -19,7 +19,7 @@ from mocap.pipeline.errors import StageError
 from mocap.pipeline.joints import split_angles
 from mocap.pipeline.motion import Motion
 
-from .body import TO_MUJOCO, TO_MUJOCO_QUAT, Character
+from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, TO_MUJOCO_QUAT, Character
 
 #: Joint speed (rad/s) above which a reference's hinge is taken to jump rather than move: faster
 #: than a boxer's elbow (about 25 rad/s) with room to spare.
@@ -67,7 +67,7 @@ def model_states(character: Character, root_pos: np.ndarray, root_quat: np.ndarr
     ``(T, 4)`` and hinge angles ``(T, D)`` (MuJoCo frame; the root's qpos is laid out as a free
     joint's)."""
     qpos = np.zeros((np.shape(angles)[0], character.model.nq))
-    qpos[:, :3], qpos[:, 3:7], qpos[:, character.qpos_adr] = root_pos, root_quat, angles
+    qpos[:, ROOT_POS], qpos[:, ROOT_QUAT], qpos[:, character.qpos_adr] = root_pos, root_quat, angles
     return qpos
 
 

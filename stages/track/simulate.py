@@ -38,7 +38,7 @@ import numpy as np
 from mocap.pipeline.errors import StageError
 
 from .balance import heading_frame, way
-from .body import Character, set_assist, set_gains
+from .body import ASSIST_HORIZONTAL, ROOT_POS, ROOT_QUAT, ROOT_SPIN, ROOT_VEL, Character, set_assist, set_gains
 from .reference import Reference
 from .support import LegSupport
 
@@ -177,14 +177,37 @@ def _check_not_thrown(data: mujoco.MjData, t: float, highest_hip: float, fastest
     than ``fastest`` (the reference's fastest, plus what the pushes add; MuJoCo's frame: +Z up;
     the root slides are qpos/qvel 0-2)."""
     rise = float(data.qpos[2]) - highest_hip
-    vx, vy, vz = data.qvel[:3].tolist()
+    vx, vy, vz = data.qvel[ROOT_VEL].tolist()
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
     if rise > THROWN_RISE_M or speed > fastest + THROWN_EXTRA_SPEED_M_S:
         raise Thrown(f"track: the body was thrown at {t:.2f} s (hip {max(rise, 0.0):.2f} m above the reference's highest, "
                      f"moving at {speed:.1f} m/s)")
 
 
+#: The model's fields the loop changes as it goes (gains, the assist's caps, the root's damping,
+#: the feet's grip); they are put back however the loop ends.
+_CHANGED_FIELDS = ("actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "dof_damping", "geom_friction")
+
+
+def _restoring_the_model(func: Callable[..., Result]) -> Callable[..., Result]:
+    """Run ``func(character, ...)`` and put back the fields of ``character.model`` it changes,
+    also when it raises (an instability, a thrown body): a character is reusable after a run."""
+
+    @functools.wraps(func)
+    def restoring(character: Character, *args: Any, **kwargs: Any) -> Result:
+        model = character.model
+        saved = {name: getattr(model, name).copy() for name in _CHANGED_FIELDS}
+        try:
+            return func(character, *args, **kwargs)
+        finally:
+            for name, value in saved.items():
+                getattr(model, name)[:] = value
+
+    return restoring
+
+
 @_quiet_mujoco
+@_restoring_the_model
 def simulate(
     character: Character,
     reference: Reference,
@@ -225,9 +248,9 @@ def simulate(
     max_force = assist.max_force_fraction * weight
     set_assist(model, assist_kp, assist_kd, assist.horizontal_fraction * weight if max_force > 0 else 0.0, max_force)
     nhinge = len(kp)
-    root_damping = model.dof_damping[3:6].copy()
+    root_damping = model.dof_damping[ROOT_SPIN].copy()
     if max_force > 0:
-        model.dof_damping[3:6] = assist.orientation_kd
+        model.dof_damping[ROOT_SPIN] = assist.orientation_kd
     ticks = reference.ticks
     dt = reference.dt
     assist_ctrl = reference.root_pos + (assist_kd / assist_kp) * reference.root_vel if assist_kp > 0 else reference.root_pos
@@ -245,10 +268,10 @@ def simulate(
     assist_yielding = False
 
     # Start on the reference, at rest relative to it.
-    data.qpos[:3] = reference.root_pos[0]
-    data.qpos[3:7] = reference.root_quat[0]
+    data.qpos[ROOT_POS] = reference.root_pos[0]
+    data.qpos[ROOT_QUAT] = reference.root_quat[0]
     data.qpos[qadr] = reference.q[0]
-    data.qvel[:3] = reference.root_vel[0]
+    data.qvel[ROOT_VEL] = reference.root_vel[0]
     data.qvel[vadr] = reference.qdot[0]
     mujoco.mj_forward(model, data)
 
@@ -292,7 +315,7 @@ def simulate(
     foot_speed[1:] = np.linalg.norm(np.diff(reference_feet, axis=0), axis=-1) / dt
     foot_friction = grip.per_tick(foot_speed)
     foot_geoms = [int(np.flatnonzero(model.geom_bodyid == f)[0]) for f in feet]
-    ground_friction, feet_friction = float(model.geom_friction[ground, 0]), model.geom_friction[foot_geoms, 0].copy()
+    ground_friction = float(model.geom_friction[ground, 0])
     model.geom_friction[ground, 0] = min(ground_friction, grip.swing_friction)
     support = LegSupport(character, weight_fraction=assist.leg_support, balance=assist.leg_balance, friction=assist.leg_friction,
                          kp=assist_kp, kd=assist_kd)
@@ -314,7 +337,7 @@ def simulate(
             yielding = bool(yielding_at[tick])
             if yielding != assist_yielding:
                 cap = 0.0 if yielding else horizontal_cap
-                model.actuator_forcerange[-3:-1] = (-cap, cap)
+                model.actuator_forcerange[ASSIST_HORIZONTAL] = (-cap, cap)
                 assist_yielding = yielding
         if level < 3:
             if hit_now or active:
@@ -360,7 +383,7 @@ def simulate(
                 play_ref_q, play_ref_v = reference.q[:, following], reference.qdot[:, following]
             else:
                 set_assist(model, 0.0, 0.0, 0.0, 0.0)  # balance is lost: the assist lets go
-                model.dof_damping[3:6] = root_damping
+                model.dof_damping[ROOT_SPIN] = root_damping
             if level == 3 and fall_style == "ragdoll":
                 gain_kp[:] = 0.0
                 gain_kd[:] = 0.02 * kd
@@ -381,11 +404,11 @@ def simulate(
                 change = play_ref_v[tick] - data.qvel[play_v]
                 data.qpos[play_q] = play_ref_q[tick]
                 data.qvel[play_v] = play_ref_v[tick]
-                data.qvel[:3] -= jac_com[:, play_v] @ change
+                data.qvel[ROOT_VEL] -= jac_com[:, play_v] @ change
             data.ctrl[:nhinge] = ctrl_ref[tick]
             if max_force > 0:  # the root assist: implicit servos on the root slides, plus a torque
                 data.ctrl[nhinge:] = assist_ctrl[tick]
-                root_quat = data.qpos[3:7]
+                root_quat = data.qpos[ROOT_QUAT]
                 mujoco.mju_subQuat(err, reference.root_quat[tick], root_quat)
                 # Firm at level 1 while the pelvis is where the reference has it; back to the base
                 # stiffness as it falls behind (a stiff hold then fights the legs that must carry it
@@ -457,10 +480,6 @@ def simulate(
         if tick % 100 == 0:
             progress(tick, ticks)
     progress(ticks, ticks)
-    set_gains(model, kp, kd)
-    model.dof_damping[3:6] = root_damping
-    model.geom_friction[ground, 0] = ground_friction
-    model.geom_friction[foot_geoms, 0] = feet_friction
     result.assist_impulse_ns = impulse
     result.assist_force_mean_n = force_sum / max(1, ticks)
     return result

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from .body import Character
+from .body import ROOT_POS, ROOT_VEL, Character
 
 __all__ = ["LegSupport"]
 
@@ -61,7 +61,7 @@ class LegSupport:
         """The force ``(3,)`` wanted of the floor this tick (N), upward and within friction."""
         want = np.array([0.0, 0.0, self.weight_fraction * self.character.total_mass_kg * 9.81])
         if self.balance > 0 and not yielding:
-            want += self.balance * (self.kp * (root_pos - data.qpos[:3]) + self.kd * (root_vel - data.qvel[:3]))
+            want += self.balance * (self.kp * (root_pos - data.qpos[ROOT_POS]) + self.kd * (root_vel - data.qvel[ROOT_VEL]))
         want[2] = max(0.0, float(want[2]))
         side = math.hypot(float(want[0]), float(want[1]))
         if side > self.friction * want[2]:

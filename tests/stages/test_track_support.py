@@ -91,3 +91,25 @@ def test_the_legs_carry_what_the_root_assist_carried_on_the_walk() -> None:
     assert assist["mean_fraction_of_weight"] < 0.66 * before["mean_fraction_of_weight"]
     assert with_legs["mpjpe_m"]["lower_body"] <= without["mpjpe_m"]["lower_body"]
     assert with_legs["max_penetration_m"] <= 0.005
+
+
+def test_a_run_puts_the_model_back_even_when_it_blows_up() -> None:
+    from mocap.pipeline.conventions import SEGMENTS
+    from mocap.stages.track.reference import build_reference
+    from mocap.stages.track.simulate import Push, Unstable, simulate
+
+    walk = read_bvh(WALK)[0]
+    character = build_character(load_rig(), timestep_s=0.005)
+    model = character.model
+    fields = ("actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "dof_damping", "geom_friction")
+    before = {name: getattr(model, name).copy() for name in fields}
+    reference = build_reference(walk, character, 100.0)
+    simulate(character, reference, nstep=2, segments=SEGMENTS)
+    for name in fields:
+        np.testing.assert_array_equal(getattr(model, name), before[name], err_msg=name)
+    # A blow that throws the body ends the run with an error, and the model is still as it was.
+    blow = Push(start=1.0, duration=0.02, body="torso", force_world=np.array([0.0, 0.0, 3.0e5]), segment="torso")
+    with pytest.raises(Unstable):
+        simulate(character, reference, nstep=2, segments=SEGMENTS, pushes=[blow])
+    for name in fields:
+        np.testing.assert_array_equal(getattr(model, name), before[name], err_msg=name)
