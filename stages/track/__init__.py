@@ -1,7 +1,9 @@
 """The ``track`` stage: physics retargeting of a rig motion in MuJoCo (three-level tracking method).
 
-Modules: :mod:`.body` (the MuJoCo character from the rig preset), :mod:`.reference` (joint targets
-at the control rate), :mod:`.simulate` (the control loop and its levels), :mod:`.output` (states
+Modules: :mod:`.body` (the MuJoCo character from the rig preset, and the named index sets of its
+root and assist), :mod:`.reference` (joint targets at the control rate), :mod:`.simulate` (the
+control loop and its levels), :mod:`.assist` (the capped root assist), :mod:`.support` (the
+stance legs' support through the floor), :mod:`.balance` (balance loss), :mod:`.output` (states
 back to a rig Motion). The stage consumes the rig motion (``rig`` from a map stage, or the imported
 ``source`` when it already is on the 18-bone rig) and produces the simulated motion as ``rig``, a
 ``tracking`` report that lands in report.json, a ``trace`` (per control tick: the tracking level,
@@ -33,7 +35,7 @@ from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
 
-# The MuJoCo modules (.body, .reference, .simulate, .balance, .output) are imported when the stage
+# The MuJoCo modules (.body, .reference, .simulate, .assist, .support, .balance, .output) are imported when the stage
 # runs, so that listing plug-ins or running pipelines without track does not load MuJoCo.
 
 FALL_DIRECTIONS = ("front", "back", "left", "right")

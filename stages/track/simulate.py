@@ -37,8 +37,9 @@ import numpy as np
 
 from mocap.pipeline.errors import StageError
 
+from .assist import RootAssist
 from .balance import heading_frame, way
-from .body import ASSIST_HORIZONTAL, ROOT_POS, ROOT_QUAT, ROOT_SPIN, ROOT_VEL, Character, set_assist, set_gains
+from .body import ROOT_POS, ROOT_QUAT, ROOT_VEL, Character, set_gains
 from .reference import Reference
 from .support import LegSupport
 
@@ -236,36 +237,17 @@ def simulate(
     upper = character.dofs_of(upper_bones)
     segment_dofs = {name: character.dofs_of(bones) for name, bones in segments.items()}
     qadr, vadr = character.qpos_adr, character.dof_adr
-    weight = character.total_mass_kg * 9.81
     hip = character.body_id("hip")
     neck = character.body_id("neck")
     feet = (character.body_id("left_foot"), character.body_id("right_foot"))
     ground = model.geom("ground").id
     geom_body = model.geom_bodyid.tolist()
-    omega = 2.0 * math.pi * assist.frequency_hz
-    assist_kp = character.total_mass_kg * omega * omega
-    assist_kd = 2.0 * assist.damping_ratio * character.total_mass_kg * omega
-    max_force = assist.max_force_fraction * weight
-    set_assist(model, assist_kp, assist_kd, assist.horizontal_fraction * weight if max_force > 0 else 0.0, max_force)
+    root_assist = RootAssist(character, reference, assist, pushes)
     nhinge = len(kp)
-    root_damping = model.dof_damping[ROOT_SPIN].copy()
-    if max_force > 0:
-        model.dof_damping[ROOT_SPIN] = assist.orientation_kd
     ticks = reference.ticks
     dt = reference.dt
-    assist_ctrl = reference.root_pos + (assist_kd / assist_kp) * reference.root_vel if assist_kp > 0 else reference.root_pos
     push_ticks = [(int(math.floor(p.start / dt + 0.5)), int(math.floor((p.start + p.duration) / dt + 0.5)), p) for p in pushes]
-    horizontal_cap = assist.horizontal_fraction * weight if max_force > 0 else 0.0
-    # The assist does not take a push on the trunk: its horizontal pull lets go while one acts and
-    # for yield_s after it (holding the pelvis to a reference that walks on cancelled half of a
-    # strong push, and pulled a stopped body back into its walk). A pull on a limb is the limb's
-    # (level 2): the body stays assisted.
-    yield_ticks = int(math.floor(assist.yield_s / dt + 0.5))
-    yielding_at = np.zeros(ticks, dtype=bool)
-    for begin, end, push in push_ticks:
-        if push.segment == "torso":
-            yielding_at[begin : end + yield_ticks] = True
-    assist_yielding = False
+    yielding_at = root_assist.yielding_at
 
     # Start on the reference, at rest relative to it.
     data.qpos[ROOT_POS] = reference.root_pos[0]
@@ -278,10 +260,6 @@ def simulate(
     result = Result(qpos=np.zeros((ticks, model.nq)))
     result.level_per_tick = np.ones(ticks, dtype=int)
     result.ground_contact = np.zeros((ticks, model.nbody - 1), dtype=bool)
-    result.assist_force_n = np.zeros(ticks)
-    result.assist_vertical_n = np.zeros(ticks)
-    result.assist_torque_nm = np.zeros(ticks)
-    result.assist_horizontal_n = np.zeros(ticks)
     highest_hip = float(reference.root_pos[:, 2].max())
     # The pushes' own impulses may speed the body up that much more (a user's blow is not a throw).
     fastest = float(np.linalg.norm(reference.root_vel, axis=1).max()) if ticks else 0.0
@@ -296,15 +274,11 @@ def simulate(
     fall_heading = heading_frame(reference.root_quat[0])  # forward and left at the fall's start
     torso = character.body_id("torso")
     rebrace_sin = math.sin(math.radians(levels.rebrace_deg)) if levels.rebrace_deg > 0 else math.inf
-    impulse = 0.0
-    force_sum = 0.0
     last_state: tuple[int, str | None, bool] | None = None
     following = upper
     play_q = play_v = np.zeros(0, dtype=int)
     play_ref_q = play_ref_v = np.zeros((ticks, 0))
     body_names = character.bones
-    err = np.zeros(3)
-    torque = np.zeros(3)
     xfrc = data.xfrc_applied
     jac_com = np.zeros((3, model.nv))  # d(centre of mass)/d(qvel); its root-slide block is the identity
     bad_qacc = data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
@@ -318,7 +292,7 @@ def simulate(
     ground_friction = float(model.geom_friction[ground, 0])
     model.geom_friction[ground, 0] = min(ground_friction, grip.swing_friction)
     support = LegSupport(character, weight_fraction=assist.leg_support, balance=assist.leg_balance, friction=assist.leg_friction,
-                         kp=assist_kp, kd=assist_kd)
+                         kp=root_assist.kp, kd=root_assist.kd)
     for tick in range(ticks):
         t = tick * dt
         model.geom_friction[foot_geoms, 0] = foot_friction[tick]
@@ -333,12 +307,8 @@ def simulate(
             if begin <= tick < end:
                 xfrc[character.body_id(push.body), :3] += push.force_world
                 hit_now.add(push.segment)
-        if level < 3 and max_force > 0:
-            yielding = bool(yielding_at[tick])
-            if yielding != assist_yielding:
-                cap = 0.0 if yielding else horizontal_cap
-                model.actuator_forcerange[ASSIST_HORIZONTAL] = (-cap, cap)
-                assist_yielding = yielding
+        if level < 3:
+            root_assist.yield_for(model, tick)
         if level < 3:
             if hit_now or active:
                 for name in hit_now:
@@ -382,8 +352,7 @@ def simulate(
                 play_q, play_v = qadr[following], vadr[following]
                 play_ref_q, play_ref_v = reference.q[:, following], reference.qdot[:, following]
             else:
-                set_assist(model, 0.0, 0.0, 0.0, 0.0)  # balance is lost: the assist lets go
-                model.dof_damping[ROOT_SPIN] = root_damping
+                root_assist.release(model)  # balance is lost: the assist lets go
             if level == 3 and fall_style == "ragdoll":
                 gain_kp[:] = 0.0
                 gain_kd[:] = 0.02 * kd
@@ -406,23 +375,7 @@ def simulate(
                 data.qvel[play_v] = play_ref_v[tick]
                 data.qvel[ROOT_VEL] -= jac_com[:, play_v] @ change
             data.ctrl[:nhinge] = ctrl_ref[tick]
-            if max_force > 0:  # the root assist: implicit servos on the root slides, plus a torque
-                data.ctrl[nhinge:] = assist_ctrl[tick]
-                root_quat = data.qpos[ROOT_QUAT]
-                mujoco.mju_subQuat(err, reference.root_quat[tick], root_quat)
-                # Firm at level 1 while the pelvis is where the reference has it; back to the base
-                # stiffness as it falls behind (a stiff hold then fights the legs that must carry it
-                # on) and whenever a push is being taken (the body must give to it).
-                drift = math.hypot(float(data.qpos[0] - reference.root_pos[tick, 0]), float(data.qpos[1] - reference.root_pos[tick, 1]))
-                firm = max(0.0, 1.0 - drift / assist.orientation_relax_m) if level == 1 and not hit_now else 0.0  # never against a push
-                err *= assist.orientation_kp * (1.0 + (assist.orientation_firm - 1.0) * firm)  # damping: the root joint's, implicit
-                mujoco.mju_rotVecQuat(torque, err, root_quat)
-                tx, ty, tz = torque.tolist()
-                tnorm = math.sqrt(tx * tx + ty * ty + tz * tz)
-                if tnorm > assist.max_torque_nm:
-                    torque *= assist.max_torque_nm / tnorm
-                xfrc[hip, 3:] = torque
-                result.assist_torque_nm[tick] = min(tnorm, assist.max_torque_nm)
+            root_assist.drive(data, tick, firm_allowed=level == 1 and not hit_now)  # never firm against a push
         elif fall_pose is not None and fall_from is not None:
             if fall_style == "tracked" and falls is not None:
                 tipping, lean = way(data.xmat[torso].reshape(3, 3)[:, 2], *fall_heading)  # where the trunk's up axis leans
@@ -447,14 +400,8 @@ def simulate(
         mujoco.mj_step(model, data, nstep=nstep)
         if bad_qacc.number:  # MuJoCo reset the state: say so instead of tracking garbage
             raise Unstable(f"track: the simulation went unstable at t={t:.3f} s (MuJoCo: NaN or huge accelerations, DOF {int(bad_qacc.lastinfo)})")
-        if level < 3 and max_force > 0:
-            fx, fy, fz = data.actuator_force[nhinge:].tolist()
-            norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-            impulse += norm * dt
-            force_sum += norm
-            result.assist_force_n[tick] = norm
-            result.assist_vertical_n[tick] = fz
-            result.assist_horizontal_n[tick] = math.sqrt(fx * fx + fy * fy)
+        if level < 3:
+            root_assist.record(data, tick)
         _check_not_thrown(data, t + dt, highest_hip, fastest)
         result.qpos[tick] = data.qpos
         result.level_per_tick[tick] = level
@@ -480,6 +427,8 @@ def simulate(
         if tick % 100 == 0:
             progress(tick, ticks)
     progress(ticks, ticks)
-    result.assist_impulse_ns = impulse
-    result.assist_force_mean_n = force_sum / max(1, ticks)
+    result.assist_force_n, result.assist_vertical_n = root_assist.force_n, root_assist.vertical_n
+    result.assist_horizontal_n, result.assist_torque_nm = root_assist.horizontal_n, root_assist.torque_nm
+    result.assist_impulse_ns = root_assist.impulse_ns
+    result.assist_force_mean_n = float(root_assist.force_n.sum()) / max(1, ticks)
     return result
