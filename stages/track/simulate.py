@@ -207,6 +207,46 @@ def _restoring_the_model(func: Callable[..., Result]) -> Callable[..., Result]:
     return restoring
 
 
+def _play_back(model: mujoco.MjModel, data: mujoco.MjData, jac_com: np.ndarray, hip: int, q_adr: np.ndarray, v_adr: np.ndarray,
+               q: np.ndarray, qdot: np.ndarray) -> None:
+    """Set the level-1 upper body's joints (qpos addresses ``q_adr``, qvel ``v_adr``) to the
+    reference's ``q`` and ``qdot``. Kinematic, but it must not push the body along: the root's
+    velocity takes up the change of the centre of mass's velocity the playback makes. (Only the
+    linear part: the orientation assist already steers the pelvis, and taking up the angular part
+    too made the pelvis track worse on real walks.) ``jac_com`` ``(3, nv)``: scratch."""
+    mujoco.mj_jacSubtreeCom(model, data, jac_com, hip)
+    change = qdot - data.qvel[v_adr]
+    data.qpos[q_adr] = q
+    data.qvel[v_adr] = qdot
+    data.qvel[ROOT_VEL] -= jac_com[:, v_adr] @ change
+
+
+def _record_contacts(model: mujoco.MjModel, data: mujoco.MjData, result: Result, tick: int, t: float, ground: int,
+                     geom_body: list[int], feet: tuple[int, int], neck: int, body_names: tuple[str, ...]) -> None:
+    """The tick's ground contacts into ``result``: which bones touch the ground, the deepest
+    penetration, each bone's first touch (at time ``t``) other than the feet, and the head's
+    speed when it first lands. A plain loop: a tick has a handful of contacts, fewer than
+    NumPy's per-call cost."""
+    contact = data.contact
+    on_ground = result.ground_contact[tick]
+    for (a, b), dist in zip(contact.geom.tolist(), contact.dist.tolist()):
+        if a != ground and b != ground:
+            continue
+        if -dist > result.max_penetration_m:
+            result.max_penetration_m = -dist
+        body = geom_body[b if a == ground else a]
+        on_ground[body - 1] = True
+        if body in feet:
+            continue
+        name = body_names[body - 1]
+        if name not in result.first_contact:
+            result.first_contact[name] = round(t, 6)
+            if body == neck:
+                velocity = np.zeros(6)
+                mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, body, velocity, 0)
+                result.head_impact_speed = float(np.linalg.norm(velocity[3:]))
+
+
 @_quiet_mujoco
 @_restoring_the_model
 def simulate(
@@ -309,7 +349,6 @@ def simulate(
                 hit_now.add(push.segment)
         if level < 3:
             root_assist.yield_for(model, tick)
-        if level < 3:
             if hit_now or active:
                 for name in hit_now:
                     active[name] = -1.0
@@ -365,15 +404,7 @@ def simulate(
             last_state = state
         if level < 3:
             if len(following) and levels.playback:
-                # Kinematic, but it must not push the body along: the root's velocity takes up the
-                # change of the centre of mass's velocity the playback would make. (Only the linear
-                # part: the orientation assist already steers the pelvis, and taking up the angular
-                # part too made the pelvis track worse on real walks.)
-                mujoco.mj_jacSubtreeCom(model, data, jac_com, hip)
-                change = play_ref_v[tick] - data.qvel[play_v]
-                data.qpos[play_q] = play_ref_q[tick]
-                data.qvel[play_v] = play_ref_v[tick]
-                data.qvel[ROOT_VEL] -= jac_com[:, play_v] @ change
+                _play_back(model, data, jac_com, hip, play_q, play_v, play_ref_q[tick], play_ref_v[tick])
             data.ctrl[:nhinge] = ctrl_ref[tick]
             root_assist.drive(data, tick, firm_allowed=level == 1 and not hit_now)  # never firm against a push
         elif fall_pose is not None and fall_from is not None:
@@ -405,25 +436,8 @@ def simulate(
         _check_not_thrown(data, t + dt, highest_hip, fastest)
         result.qpos[tick] = data.qpos
         result.level_per_tick[tick] = level
-        if data.ncon:  # first ground touch per bone, feet on the ground, penetration
-            # A plain loop: a tick has a handful of contacts, fewer than numpy's per-call cost.
-            contact = data.contact
-            on_ground = result.ground_contact[tick]
-            for (a, b), dist in zip(contact.geom.tolist(), contact.dist.tolist()):
-                if a != ground and b != ground:
-                    continue
-                if -dist > result.max_penetration_m:
-                    result.max_penetration_m = -dist
-                body = geom_body[b if a == ground else a]
-                on_ground[body - 1] = True
-                if body not in feet:
-                    name = body_names[body - 1]
-                    if name not in result.first_contact:
-                        result.first_contact[name] = round(t + dt, 6)
-                        if body == neck:
-                            velocity = np.zeros(6)
-                            mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, body, velocity, 0)
-                            result.head_impact_speed = float(np.linalg.norm(velocity[3:]))
+        if data.ncon:
+            _record_contacts(model, data, result, tick, t + dt, ground, geom_body, feet, neck, body_names)
         if tick % 100 == 0:
             progress(tick, ticks)
     progress(ticks, ticks)
