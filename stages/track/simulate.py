@@ -207,6 +207,30 @@ def _restoring_the_model(func: Callable[..., Result]) -> Callable[..., Result]:
     return restoring
 
 
+def _react(active: dict[str, float], hit_now: set[str], torso_on: bool, qdot_ref: np.ndarray, qvel: np.ndarray, vadr: np.ndarray,
+           segment_dofs: dict[str, np.ndarray], levels: Levels, t: float, peaks: dict[str, float]) -> bool:
+    """Level 2 at time ``t``: update ``active`` (segment -> the time its deviation settled, -1
+    while unsettled) from the segments ``hit_now`` and each active segment's joint-velocity
+    deviation v_d = |v_r - v_f| (``qdot_ref`` ``(D,)``, ``qvel`` the state's); record each
+    segment's largest v_d in ``peaks``. Returns whether the torso is tracked physically too (a
+    v_d above the torso threshold, until every segment has settled)."""
+    for name in hit_now:
+        active[name] = -1.0
+    for name in list(active):
+        dofs = segment_dofs[name]
+        v_d = float(np.linalg.norm(qdot_ref[dofs] - qvel[vadr[dofs]]))
+        peaks[name] = max(peaks.get(name, 0.0), v_d)
+        if v_d > levels.torso_threshold:
+            torso_on = True
+        if v_d > levels.settle_threshold or name in hit_now:
+            active[name] = -1.0
+        elif active[name] < 0:
+            active[name] = t
+        elif t - active[name] >= levels.settle_s:
+            del active[name]
+    return torso_on if active else False
+
+
 def _play_back(model: mujoco.MjModel, data: mujoco.MjData, jac_com: np.ndarray, hip: int, q_adr: np.ndarray, v_adr: np.ndarray,
                q: np.ndarray, qdot: np.ndarray) -> None:
     """Set the level-1 upper body's joints (qpos addresses ``q_adr``, qvel ``v_adr``) to the
@@ -350,22 +374,7 @@ def simulate(
         if level < 3:
             root_assist.yield_for(model, tick)
             if hit_now or active:
-                for name in hit_now:
-                    active[name] = -1.0
-                for name in list(active):
-                    dofs = segment_dofs[name]
-                    v_d = float(np.linalg.norm(reference.qdot[tick, dofs] - data.qvel[vadr[dofs]]))
-                    result.peak_deviation[name] = max(result.peak_deviation.get(name, 0.0), v_d)
-                    if v_d > levels.torso_threshold:
-                        torso_on = True
-                    if v_d > levels.settle_threshold or name in hit_now:
-                        active[name] = -1.0
-                    elif active[name] < 0:
-                        active[name] = t
-                    elif t - active[name] >= levels.settle_s:
-                        del active[name]
-                if not active:
-                    torso_on = False
+                torso_on = _react(active, hit_now, torso_on, reference.qdot[tick], data.qvel, vadr, segment_dofs, levels, t, result.peak_deviation)
             level = 2 if active else 1
             if balance is not None and falls is not None:
                 direction = balance(model, data, reference, tick, dt)
