@@ -207,6 +207,37 @@ def _restoring_the_model(func: Callable[..., Result]) -> Callable[..., Result]:
     return restoring
 
 
+class _Fall:
+    """A tracked fall (level 3): the pose the body had when it began, blended into the falling
+    reference of its direction (eq. 5, M = M_s (1 - h) + M_r h, per hinge angle: the slerp of
+    each one-axis rotation), and braced again for another direction the trunk tips toward."""
+
+    def __init__(self, falls: dict[str, np.ndarray], direction: str, tick: int, pose: np.ndarray,
+                 heading: tuple[np.ndarray, np.ndarray], rebrace_deg: float) -> None:
+        self._falls = falls
+        self.braced = [direction]  # the directions braced for, in order
+        self._tick, self._target, self._from = tick, falls[direction], pose
+        self._heading = heading  # forward and left at the fall's start
+        self._rebrace_sin = math.sin(math.radians(rebrace_deg)) if rebrace_deg > 0 else math.inf
+
+    def rebrace(self, trunk_up: np.ndarray, tick: int, pose: np.ndarray) -> str | None:
+        """Brace for the direction the trunk's up axis ``trunk_up`` ``(3,)`` leans toward, once it
+        leans far enough that way and that way is not braced for yet; returns it, or None."""
+        tipping, lean = way(trunk_up, *self._heading)
+        if lean < self._rebrace_sin or tipping in self.braced:
+            return None
+        self.braced.append(tipping)
+        self._tick, self._target, self._from = tick, self._falls[tipping], pose.copy()
+        return tipping
+
+    def targets(self, tick: int, dt: float, blend_s: float) -> np.ndarray:
+        """The hinge targets ``(D,)`` for ``tick``: smoothstep-blended over ``blend_s`` seconds."""
+        since = tick - self._tick
+        h = min(1.0, since * dt / max(blend_s, 1e-6))
+        h = h * h * (3.0 - 2.0 * h)
+        return self._from * (1.0 - h) + self._target[min(since, self._target.shape[0] - 1)] * h
+
+
 def _react(active: dict[str, float], hit_now: set[str], torso_on: bool, qdot_ref: np.ndarray, qvel: np.ndarray, vadr: np.ndarray,
            segment_dofs: dict[str, np.ndarray], levels: Levels, t: float, peaks: dict[str, float]) -> bool:
     """Level 2 at time ``t``: update ``active`` (segment -> the time its deviation settled, -1
@@ -331,13 +362,8 @@ def simulate(
     active: dict[str, float] = {}  # segment -> time its deviation settled (-1 while unsettled)
     torso_on = False
     level = 1
-    fall_tick = 0
-    fall_pose: np.ndarray | None = None
-    fall_from: np.ndarray | None = None
-    braced: list[str] = []  # the fall directions braced for, in order
-    fall_heading = heading_frame(reference.root_quat[0])  # forward and left at the fall's start
+    fall: _Fall | None = None
     torso = character.body_id("torso")
-    rebrace_sin = math.sin(math.radians(levels.rebrace_deg)) if levels.rebrace_deg > 0 else math.inf
     last_state: tuple[int, str | None, bool] | None = None
     following = upper
     play_q = play_v = np.zeros(0, dtype=int)
@@ -379,11 +405,9 @@ def simulate(
             if balance is not None and falls is not None:
                 direction = balance(model, data, reference, tick, dt)
                 if direction is not None:
-                    level, fall_tick = 3, tick
+                    level = 3
                     result.fall = {"t": round(t, 6), "direction": direction, "reference": f"fall_{direction}", "rebraced": []}
-                    fall_pose = falls[direction]
-                    fall_from = data.qpos[qadr].copy()
-                    braced, fall_heading = [direction], heading_frame(reference.root_quat[tick])
+                    fall = _Fall(falls, direction, tick, data.qpos[qadr].copy(), heading_frame(reference.root_quat[tick]), levels.rebrace_deg)
                     foot_friction[tick + 1 :] = grip.friction  # in a fall both feet grip
         state = (level, ",".join(sorted(active)) or None, torso_on)
         if state != last_state:  # gains and kinematic playback change only with the level state
@@ -416,20 +440,12 @@ def simulate(
                 _play_back(model, data, jac_com, hip, play_q, play_v, play_ref_q[tick], play_ref_v[tick])
             data.ctrl[:nhinge] = ctrl_ref[tick]
             root_assist.drive(data, tick, firm_allowed=level == 1 and not hit_now)  # never firm against a push
-        elif fall_pose is not None and fall_from is not None:
-            if fall_style == "tracked" and falls is not None:
-                tipping, lean = way(data.xmat[torso].reshape(3, 3)[:, 2], *fall_heading)  # where the trunk's up axis leans
-                if lean >= rebrace_sin and tipping not in braced:
-                    braced.append(tipping)
-                    fall_tick, fall_pose, fall_from = tick, falls[tipping], data.qpos[qadr].copy()
-                    if result.fall is not None:
-                        result.fall["rebraced"].append({"t": round(t, 6), "reference": f"fall_{tipping}"})
-            # Eq. 5, M = M_s (1 - h) + M_r h, per hinge angle (the slerp of each one-axis rotation).
-            since = tick - fall_tick
-            h = min(1.0, since * dt / max(fall_blend_s, 1e-6))
-            h = h * h * (3.0 - 2.0 * h)
-            target = fall_pose[min(since, fall_pose.shape[0] - 1)]
-            data.ctrl[:nhinge] = fall_from * (1.0 - h) + target * h
+        elif fall is not None:
+            if fall_style == "tracked":
+                tipping = fall.rebrace(data.xmat[torso].reshape(3, 3)[:, 2], tick, data.qpos[qadr])  # where the trunk's up axis leans
+                if tipping is not None and result.fall is not None:
+                    result.fall["rebraced"].append({"t": round(t, 6), "reference": f"fall_{tipping}"})
+            data.ctrl[:nhinge] = fall.targets(tick, dt, fall_blend_s)
             if fall_style == "tracked" and result.fall is not None and tick % 5 == 0:
                 # The fall is over: the body lets go and lies down instead of holding itself up
                 # on its arms.
