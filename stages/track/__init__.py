@@ -386,7 +386,7 @@ def _assist_report(result: Any, weight: float) -> dict[str, Any]:
     upright = force[np.asarray(result.level_per_tick) < 3]
     return {
         "impulse_Ns": round(result.assist_impulse_ns, 3),
-        "mean_fraction_of_weight": round(result.assist_force_mean_n / weight, 4),
+        "mean_fraction_of_weight": round(float(np.mean(force)), 4) if force.size else 0.0,
         "peak_fraction_of_weight": round(float(upright.max()), 4) if upright.size else 0.0,
         "vertical_mean_fraction_of_weight": round(float(np.mean(result.assist_vertical_n)) / weight, 4) if force.size else 0.0,
         "horizontal_mean_fraction_of_weight": round(float(np.mean(result.assist_horizontal_n)) / weight, 4) if force.size else 0.0,

@@ -144,7 +144,6 @@ class Result:
     levels: list[dict] = field(default_factory=list)
     fall: dict | None = None
     assist_impulse_ns: float = 0.0
-    assist_force_mean_n: float = 0.0
     first_contact: dict[str, float] = field(default_factory=dict)
     head_impact_speed: float | None = None
     max_penetration_m: float = 0.0
@@ -175,9 +174,8 @@ def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
 
 def _check_not_thrown(data: mujoco.MjData, t: float, highest_hip: float, fastest: float) -> None:
     """Raise :class:`Thrown` when the pelvis is far above the reference's highest or far faster
-    than ``fastest`` (the reference's fastest, plus what the pushes add; MuJoCo's frame: +Z up;
-    the root slides are qpos/qvel 0-2)."""
-    rise = float(data.qpos[2]) - highest_hip
+    than ``fastest`` (the reference's fastest, plus what the pushes add; MuJoCo's frame: +Z up)."""
+    rise = float(data.qpos[ROOT_POS][2]) - highest_hip
     vx, vy, vz = data.qvel[ROOT_VEL].tolist()
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
     if rise > THROWN_RISE_M or speed > fastest + THROWN_EXTRA_SPEED_M_S:
@@ -469,5 +467,4 @@ def simulate(
     result.assist_force_n, result.assist_vertical_n = root_assist.force_n, root_assist.vertical_n
     result.assist_horizontal_n, result.assist_torque_nm = root_assist.horizontal_n, root_assist.torque_nm
     result.assist_impulse_ns = root_assist.impulse_ns
-    result.assist_force_mean_n = float(root_assist.force_n.sum()) / max(1, ticks)
     return result
