@@ -254,9 +254,9 @@ def _read(doc: Doc, options: ReadOptions, warn: Warn) -> list[Motion]:
             local[:, chain_index[n], :3, 3] = parts["translation"]
         name = anim.get("name")
         takes.append((name.text() if name is not None and isinstance(name.raw, str) and name.raw else f"animation{a}", world_of(local), fps))
-    if not takes:
+    if not takes and not options.bind_pose:
         raise InputError(path, "has a skeleton but no animation of it; nothing to read as motion")
-    fps = takes[0][2]
+    fps = takes[0][2] if takes else 30.0
     names = []
     for n in order:
         name = nodes[n].get("name")

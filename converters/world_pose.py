@@ -162,6 +162,8 @@ def motions_from_world(path: Path, data: SampledScene, format_name: str, options
     fps = data.fps
     frame_time = Fraction(1, int(round(fps))) if abs(fps - round(fps)) < 1e-9 else Fraction(1.0 / fps).limit_denominator(1_000_000)
     takes = data.takes
+    if not takes and options.bind_pose:
+        takes = [("bind pose", data.rest[None])]
     if not takes:
         raise InputError(path, "has a skeleton but no animation (no take); nothing to read as motion")
     motions = []

@@ -35,6 +35,8 @@ examples:
   mocap run takes/ -o out/ -j 4               every .bvh .fbx .glb .gltf .vrm under takes/, 4 worker processes
   mocap run a.fbx -o out/ --set stages.export.skeleton=source   the simulated motion on a.fbx's skeleton
   mocap run a.bvh -o out/ --set 'pipeline.stages=["import","map","export"]'   mapped, not simulated
+  mocap run takes/ -o out/ --target hero.fbx  the simulated motion on your character, with its mesh
+  mocap retarget takes/ -o out/ --target hero.glb --in-place   mapped onto it, no physics, travel on its root bone
   mocap stage import walk.bvh -o walk.mcb     one stage; its output is an intermediate file
   mocap stage map walk.mcb -o mapped.mcb
   mocap inspect walk.bvh --json               skeleton, frames, units and the detected rig mapping
@@ -67,6 +69,23 @@ def _with_preview(args: argparse.Namespace) -> None:
     stages = list(load_settings(args.config, args.overrides).pipeline.stages)
     if "preview" not in stages:
         args.overrides = [*args.overrides, "pipeline.stages=" + json.dumps([*stages, "preview"])]
+
+
+def _target_options(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
+    parser.add_argument("--target", type=Path, required=required, metavar="CHARACTER",
+                        help="put the motion on this character (FBX, GLB/glTF/VRM, BVH; with or without mesh and animation): "
+                             "stages.export.skeleton=\"target\"")
+    parser.add_argument("--in-place", action="store_true",
+                        help="take the horizontal travel off the hips (onto the character's root bone where it has one)")
+
+
+def _with_target(args: argparse.Namespace) -> None:
+    """``--target`` and ``--in-place`` as overrides of ``[stages.export]`` (the path made absolute, so
+    workers and farm tasks see the same file)."""
+    if getattr(args, "target", None) is not None:
+        args.overrides = [*args.overrides, 'stages.export.skeleton="target"', "stages.export.target=" + json.dumps(str(args.target.resolve()))]
+    if getattr(args, "in_place", False):
+        args.overrides = [*args.overrides, 'stages.export.root_motion="in_place"']
 
 
 def _timeout_option(parser: argparse.ArgumentParser) -> None:
@@ -116,8 +135,22 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
     _timeout_option(run)
     _preview_option(run)
+    _target_options(run)
     _common(run)
     _cache_options(run)
+
+    retarget = sub.add_parser("retarget", help="the motion of files and folders on your character, mapped, not simulated",
+                              description="Import, map and export onto the character of --target (no physics): the rig's motion "
+                                          "on the character's skeleton, with its mesh, feet planted at its proportions. Writes the "
+                                          "same layout as `run`.")
+    retarget.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
+    retarget.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
+    retarget.add_argument("-j", "--jobs", type=int, default=0, metavar="N", help="worker processes (default 0: one per core)")
+    _timeout_option(retarget)
+    _preview_option(retarget)
+    _target_options(retarget, required=True)
+    _common(retarget)
+    _cache_options(retarget)
 
     farm = sub.add_parser("farm", help="render-farm jobs (Open Job Description, Deadline) and their summary",
                           description="Write a farm job that runs `mocap run --shard I/N` as a task array, or merge "
@@ -248,6 +281,7 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     from .batch import run_batch
     from .config import load_settings
 
+    _with_target(args)
     _with_preview(args)
     settings = load_settings(args.config, args.overrides)
     cache = _cache_for(args, settings)
@@ -380,6 +414,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         raise UsageError(f"no readable files in {', '.join(args.inputs)} (looked for {', '.join(sorted(readable_extensions()))})")
     return _run_inputs(args, inputs)
+
+
+def _cmd_retarget(args: argparse.Namespace) -> int:
+    args.overrides = ['pipeline.stages=["import", "map", "export"]', *args.overrides]
+    return _cmd_run(args)
 
 
 def _load_intermediate(path: Path, clip: str | None) -> dict[str, Any]:
@@ -627,7 +666,7 @@ def _cmd_farm(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = {"demo": _cmd_demo, "run": _cmd_run, "farm": _cmd_farm, "stage": _cmd_stage, "inspect": _cmd_inspect, "cache": _cmd_cache, "plugins": _cmd_plugins}
+_COMMANDS = {"demo": _cmd_demo, "run": _cmd_run, "retarget": _cmd_retarget, "farm": _cmd_farm, "stage": _cmd_stage, "inspect": _cmd_inspect, "cache": _cmd_cache, "plugins": _cmd_plugins}
 
 
 #: A closed output pipe (``mocap inspect F | head``): quiet, with the status of a program that

@@ -15,7 +15,7 @@ from typing import Literal
 
 from .motion import Motion
 
-__all__ = ["Format", "ReadOptions", "WriteOptions", "Warn", "Reader", "Writer"]
+__all__ = ["Format", "ReadOptions", "Reader", "Warn", "WriteOptions", "Writer"]
 
 #: Callback through which readers and writers report non-fatal problems (one line each).
 Warn = Callable[[str], None]
@@ -32,12 +32,15 @@ class ReadOptions:
         fps: resampling rate for formats with free key times (glTF); ``None`` = from the file.
         mesh: also read the skinned mesh, for formats that carry one (FBX, glTF), so that exporting onto
             the source skeleton can put the character back.
+        bind_pose: the file is read for its character, not its motion: one without animation is
+            accepted (one frame, its bind pose) rather than refused.
     """
 
     units: str | float = "auto"
     up_axis: Literal["auto", "y", "z"] = "auto"
     fps: float | None = None
     mesh: bool = True
+    bind_pose: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -8,7 +8,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from mocap.pipeline.artifacts import FileSet
+from mocap.pipeline.assets import Asset
 from mocap.pipeline.errors import ConfigError, PluginError
 from mocap.pipeline.formats import WriteOptions
 from mocap.pipeline.registry import get_format, writer_for
@@ -23,19 +26,32 @@ class ExportConfig:
 
     Attributes:
         formats: writer names (``mocap plugins`` lists them).
-        skeleton: "rig" (the 18-bone rig motion, when a ``map`` stage made one) or "source" (the
+        skeleton: "rig" (the 18-bone rig motion, when a ``map`` stage made one), "source" (the
             input's own skeleton: a rig motion, such as the physics result, is mapped back onto
-            it). Without ``map`` in the pipeline both mean the imported skeleton.
-        units: "source" (the unit the input was read in; meters for the rig) or a unit name.
+            it) or "target" (the character of ``target``, with its mesh). Without ``map`` in the
+            pipeline "rig" and "source" mean the imported skeleton.
+        target: with ``skeleton = "target"``, the character file (FBX, glTF/GLB/VRM, BVH; with or
+            without mesh and animation; see :mod:`mocap.stages.map.character`). Relative paths
+            are from the working folder.
+        root_motion: "keep" (the hips travel) or "in_place" (the horizontal travel is taken off
+            the hips, and put on the target's root bone above them where it has one).
+        units: "source" (the unit the input, or the target, was read in; meters for the rig) or a
+            unit name.
         up_axis: "source", "y" or "z".
     """
 
     formats: tuple[str, ...] = ("bvh",)
-    skeleton: Literal["rig", "source"] = "rig"
+    skeleton: Literal["rig", "source", "target"] = "rig"
+    target: str = ""
+    root_motion: Literal["keep", "in_place"] = "keep"
     units: str = "source"
     up_axis: Literal["source", "y", "z"] = "source"
 
     def __post_init__(self) -> None:
+        if self.skeleton == "target" and not self.target:
+            raise ConfigError('stages.export.skeleton: "target" needs stages.export.target, the character file to put the motion on')
+        if self.target and self.skeleton != "target":
+            raise ConfigError(f'stages.export.target: is set, but stages.export.skeleton is {self.skeleton!r}; expected "target"')
         if not self.formats:
             raise ConfigError("stages.export.formats: expected at least one format, got an empty list")
         if len(set(self.formats)) != len(self.formats):
@@ -57,21 +73,31 @@ class ExportStage(Stage):
     Config = ExportConfig
 
     def inputs_for(self, config: ExportConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
+        if config.skeleton == "target":
+            return ("rig", "mapping")
         if config.skeleton == "rig" and "rig" in available:
             return ("rig",)
         if config.skeleton == "source" and "rig" in available and "mapping" in available:
             return ("rig", "source", "mapping")
         return ("source",)
 
+    def assets(self, config: ExportConfig) -> Mapping[str, Asset]:
+        """The target character, when there is one."""
+        return {"stages.export.target": Path(config.target)} if config.target else {}
+
     def fingerprint(self, config: ExportConfig, context: StageContext) -> Mapping[str, str]:
         writers = ",".join(f"{n}@{get_format(n).version}" for n in config.formats)
         return {"writers": writers, "clip": context.clip}
 
     def run(self, inputs: Mapping[str, Any], config: ExportConfig, context: StageContext) -> Mapping[str, Any]:
-        if "mapping" in inputs:
+        if config.skeleton == "target":
+            motion = _onto_target(inputs["rig"], Path(config.target), inputs["mapping"].data, config.root_motion)
+        elif "mapping" in inputs:
             motion = _back_onto_source(inputs["rig"], inputs["source"], inputs["mapping"].data)
         else:
             motion = inputs["rig"] if "rig" in inputs else inputs["source"]
+        if config.root_motion == "in_place" and config.skeleton != "target":
+            motion = _in_place(motion)
         options = WriteOptions(units=config.units, up_axis=config.up_axis)
         files: dict[str, bytes] = {}
         with tempfile.TemporaryDirectory(prefix="mocap-export-") as tmp:
@@ -81,6 +107,20 @@ class ExportStage(Stage):
                 for written in write(motion, target, options, context.warn):
                     files[written.name] = written.read_bytes()
         return {"files": FileSet(files)}
+
+
+def _onto_target(rig_motion: Any, path: Path, report: Mapping[str, Any], root_motion: Literal["keep", "in_place"]) -> Any:
+    """The rig motion on the target character (read and mapped once per process)."""
+    from mocap.stages.map import load_character, onto_character
+
+    return onto_character(rig_motion, load_character(path, str(report.get("rig", "paper18"))), root_motion=root_motion)
+
+
+def _in_place(motion: Any) -> Any:
+    """The motion with its root joint's horizontal travel removed (it stays where it starts)."""
+    root = np.array(motion.root_translation_m)
+    root[:, [0, 2]] = root[:1, [0, 2]]
+    return motion.replace(root_translation_m=root)
 
 
 def _back_onto_source(rig_motion: Any, source: Any, report: Mapping[str, Any]) -> Any:

@@ -5,7 +5,8 @@ their scores, the :class:`~.mapping.Mapping` they give), :mod:`.topology` (mappi
 the refusal of non-humanoids), :mod:`.reference` (the clip's world pose and standing reference),
 :mod:`.retarget` (the motion onto the rig from world bone directions, in the phases of
 :mod:`.aims`, :mod:`.legs`, :mod:`.projection` and :mod:`.feet`), :mod:`.measures` (how faithful
-the result is), :mod:`.back` (a rig motion back onto the source). Consumes ``source``, produces
+the result is), :mod:`.back` (a rig motion back onto the source), :mod:`.character` (a rig motion onto the
+user's own character). Consumes ``source``, produces
 ``rig`` and the ``mapping`` report. ``README.md`` beside this file lists the gotchas.
 """
 
@@ -28,6 +29,7 @@ from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
 
 from .back import to_source
+from .character import Character, load_character, onto_character
 from .geometry import bone_segments
 from .mapping import (
     Mapping,
@@ -50,7 +52,10 @@ from .reference import (
 from .retarget import retarget
 from .topology import NotHumanoid, map_by_topology
 
-__all__ = ["MapConfig", "MapStage", "Mapping", "Reference", "detect_mapping", "mapping_from_report", "mapping_toml", "preset_names", "to_source"]
+__all__ = [
+    "Character", "MapConfig", "MapStage", "Mapping", "Reference", "detect_mapping", "load_character", "mapping_from_report", "mapping_toml",
+    "onto_character", "preset_names", "to_source",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
