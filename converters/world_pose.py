@@ -20,7 +20,7 @@ from mocap.pipeline import rotations as rot
 from mocap.pipeline.boundary import detect_unit
 from mocap.pipeline.conventions import METERS_PER_UNIT
 from mocap.pipeline.errors import ConfigError, InputError
-from mocap.pipeline.formats import ReadOptions, Warn
+from mocap.pipeline.formats import BIND_POSE_TAKE, ReadOptions, Warn
 from mocap.pipeline.motion import Motion, SourceInfo
 from mocap.pipeline.skeleton import Skeleton
 
@@ -163,7 +163,7 @@ def motions_from_world(path: Path, data: SampledScene, format_name: str, options
     frame_time = Fraction(1, int(round(fps))) if abs(fps - round(fps)) < 1e-9 else Fraction(1.0 / fps).limit_denominator(1_000_000)
     takes = data.takes
     if not takes and options.bind_pose:
-        takes = [("bind pose", data.rest[None])]
+        takes = [(BIND_POSE_TAKE, data.rest[None])]
     if not takes:
         raise InputError(path, "has a skeleton but no animation (no take); nothing to read as motion")
     motions = []

@@ -21,10 +21,10 @@ from .cache import Cache
 from .config import Settings, load_settings
 from .errors import MocapError, UsageError
 from .isolation import Child, ChildPool, Death, run_child
+from .names import safe_component
 from .registry import format_for_path, readable_extensions
 from .report_html import clip_metrics, index_page
-from .names import safe_component
-from .runner import ClipResult, readable_json, results_from_json, run_input, run_input_if_cached, write_report
+from .runner import ClipResult, prepare_stages, readable_json, results_from_json, run_input, run_input_if_cached, write_report
 
 __all__ = ["collect_inputs", "assign_labels", "shard_of", "shard_inputs", "summary_name", "index_name", "BatchResult", "run_batch"]
 
@@ -157,6 +157,12 @@ def _settings(config_files: tuple[str, ...], overrides: tuple[str, ...]) -> Sett
     return load_settings([Path(p) for p in config_files], list(overrides))
 
 
+@functools.lru_cache(maxsize=8)
+def _prepared(config_files: tuple[str, ...], overrides: tuple[str, ...]) -> None:
+    """The stages' shared loads (:func:`~.runner.prepare_stages`), once per worker process."""
+    prepare_stages(_settings(config_files, overrides))
+
+
 #: The default of ``--clip-timeout``: generous, for the longest clips on a slow machine.
 DEFAULT_CLIP_TIMEOUT_S = 3600.0
 
@@ -232,6 +238,7 @@ def _worker(
     """One input as a Dask task: run in a child process of the worker (a native crash takes down
     the child, not the worker); the results go back as JSON text (nothing is pickled back)."""
     settings = _settings(tuple(config_files), tuple(overrides))
+    _prepared(tuple(config_files), tuple(overrides))
     cache = Cache(Path(cache_root) if cache_root else None)
     tracker = _InputRun(Path(path), label, Path(out_root), lambda result: None)
     child = run_child(_input_work(Path(path), label, settings, cache, Path(out_root), debug), timeout_s=timeout_s, on_message=tracker.message)
@@ -345,6 +352,7 @@ def run_batch(
         ]
         done.update(_run_dask(arguments, pending, jobs, scheduler, on_result))
     elif pending:
+        prepare_stages(settings)  # before the children fork: they inherit what it loads
         done.update(_run_local(pending, settings, cache, out_root, jobs, debug, clip_timeout_s, on_result))
     clips = [r for label in labels for r in done.get(label, [])]
     batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started)

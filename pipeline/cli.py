@@ -71,6 +71,20 @@ def _with_preview(args: argparse.Namespace) -> None:
         args.overrides = [*args.overrides, "pipeline.stages=" + json.dumps([*stages, "preview"])]
 
 
+def _batch_options(parser: argparse.ArgumentParser) -> None:
+    """What ``run`` and ``retarget`` take: the inputs, the output folder, and how the batch runs."""
+    parser.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
+    parser.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
+    parser.add_argument("-j", "--jobs", type=int, default=0, metavar="N", help="worker processes (default 0: one per core)")
+    parser.add_argument("--shard", metavar="I/N", help="process only the I-th of N deterministic shards of the inputs (farm task arrays)")
+    parser.add_argument("--executor", choices=["local", "dask"], default="local",
+                        help="local: a pool of -j worker processes (default); dask: a Dask cluster")
+    parser.add_argument("--log-json", type=Path, metavar="FILE", help="also write one JSON line per finished clip (and a last summary line) to FILE")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                        help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
+    _timeout_option(parser)
+
+
 def _target_options(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
     parser.add_argument("--target", type=Path, required=required, metavar="CHARACTER",
                         help="put the motion on this character (FBX, GLB/glTF/VRM, BVH; with or without mesh and animation): "
@@ -124,16 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Run the pipeline on files and folders (searched recursively for readable formats). "
                                      "Writes OUT/<clip>/<clip>.<ext>, OUT/<clip>/report.json and report.html, OUT/summary.json "
                                      "and index.html.")
-    run.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
-    run.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
-    run.add_argument("-j", "--jobs", type=int, default=0, metavar="N", help="worker processes (default 0: one per core)")
-    run.add_argument("--shard", metavar="I/N", help="process only the I-th of N deterministic shards of the inputs (farm task arrays)")
-    run.add_argument("--executor", choices=["local", "dask"], default="local",
-                     help="local: a pool of -j worker processes (default); dask: a Dask cluster")
-    run.add_argument("--log-json", type=Path, metavar="FILE", help="also write one JSON line per finished clip (and a last summary line) to FILE")
-    run.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                     help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
-    _timeout_option(run)
+    _batch_options(run)
     _preview_option(run)
     _target_options(run)
     _common(run)
@@ -143,10 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
                               description="Import, map and export onto the character of --target (no physics): the rig's motion "
                                           "on the character's skeleton, with its mesh, feet planted at its proportions. Writes the "
                                           "same layout as `run`.")
-    retarget.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders")
-    retarget.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
-    retarget.add_argument("-j", "--jobs", type=int, default=0, metavar="N", help="worker processes (default 0: one per core)")
-    _timeout_option(retarget)
+    _batch_options(retarget)
     _preview_option(retarget)
     _target_options(retarget, required=True)
     _common(retarget)
@@ -483,6 +485,7 @@ def _cmd_stage(args: argparse.Namespace) -> int:
 
 def _describe(path: Path) -> tuple[Any, dict[str, Any]]:
     """What ``inspect`` shows of a file, and its first motion."""
+    from .formats import BIND_POSE_TAKE
     from .motion import Motion
 
     if path.suffix.lower() == ".mcb":
@@ -495,7 +498,7 @@ def _describe(path: Path) -> tuple[Any, dict[str, Any]]:
         from .registry import reader_for
 
         cfg = load_settings().config_of("import")
-        motions = reader_for(path)(path, ReadOptions(units=cfg.units, up_axis=cfg.up_axis), lambda _: None)
+        motions = reader_for(path)(path, ReadOptions(units=cfg.units, up_axis=cfg.up_axis, bind_pose=True), lambda _: None)
         kind = motions[0].source.format
     if not motions:
         raise UsageError(f"{path}: holds no motion")
@@ -506,6 +509,7 @@ def _describe(path: Path) -> tuple[Any, dict[str, Any]]:
         "format": kind,
         "clip": m.name,
         "clips": [x.name for x in motions],
+        "animated": m.source.extras.get("take") != BIND_POSE_TAKE,
         "joints": list(skel.names),
         "parents": list(skel.parents),
         "end_sites": [skel.names[p] for p in skel.end_site_parents],
@@ -538,6 +542,8 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     print(f"{info['file']}: {info['format']}, clip {info['clip']!r} ({len(info['clips'])} clip(s))")
     print(f"  {info['frames']} frames at {info['fps']:.6g} fps ({info['duration_s']:.3f} s), units {info['units']} "
           f"({info['meters_per_unit']:g} m), up {info['up_axis'].upper()}, rotation orders {', '.join(info['rotation_orders']) or '-'}")
+    if not info["animated"]:
+        print("  no animation: its bind pose only, a character to put motion on (--target)")
     children: dict[int, list[int]] = {}
     for i, p in enumerate(info["parents"]):
         children.setdefault(p, []).append(i)

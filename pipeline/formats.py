@@ -15,7 +15,7 @@ from typing import Literal
 
 from .motion import Motion
 
-__all__ = ["Format", "ReadOptions", "Reader", "Warn", "WriteOptions", "Writer"]
+__all__ = ["BIND_POSE_TAKE", "Format", "ReadOptions", "Reader", "Warn", "WriteOptions", "Writer"]
 
 #: Callback through which readers and writers report non-fatal problems (one line each).
 Warn = Callable[[str], None]
@@ -41,6 +41,10 @@ class ReadOptions:
     fps: float | None = None
     mesh: bool = True
     bind_pose: bool = False
+
+
+#: The take name of the one frame a file without animation gives with ``ReadOptions.bind_pose``.
+BIND_POSE_TAKE = "bind pose"
 
 
 @dataclass(frozen=True, kw_only=True)

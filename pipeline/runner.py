@@ -30,7 +30,7 @@ from .registry import get_stage
 from .report_html import clip_page, timeline_from_json
 from .stage import InputFile, Stage, StageContext
 
-__all__ = ["StageRecord", "ClipResult", "FailureKind", "run_input", "run_input_if_cached", "clip_folder_names", "write_report", "readable_json"]
+__all__ = ["StageRecord", "ClipResult", "FailureKind", "prepare_stages", "run_input", "run_input_if_cached", "clip_folder_names", "write_report", "readable_json"]
 
 
 _TIMELINE = "preview/timeline.json"  # the preview stage's series, plotted in report.html
@@ -292,6 +292,12 @@ def run_input(
     """Run the pipeline on one input file; writes OUT/<clip>/ and returns one result per clip.
     ``events`` hears what happens as it happens (see :data:`Events`)."""
     return _run_input_stages(path, settings, cache, out_root, label, debug, progress, cached_only=False, events=events)
+
+
+def prepare_stages(settings: Settings) -> None:
+    """Every stage of the pipeline loads what its clips share (:meth:`Stage.prepare`), in this process."""
+    for name in settings.pipeline.stages:
+        get_stage(name)().prepare(settings.config_of(name))
 
 
 def run_input_if_cached(path: Path, settings: Settings, cache: Cache, out_root: Path, label: str) -> list[ClipResult] | None:

@@ -103,6 +103,13 @@ class Stage(ABC):
         Default: none."""
         return {}
 
+    def prepare(self, config: Any) -> None:
+        """Load what every clip of a batch shares (export's target character), once per process,
+        before its clips run: each clip runs in a forked child (:mod:`~mocap.pipeline.isolation`),
+        which inherits what the process holds. A stage keeps it in a per-process memo that ``run``
+        reads too, so ``run`` works without it. Raise a :class:`~mocap.pipeline.errors.ConfigError`
+        when the shared thing is unusable: no clip could succeed. Default: nothing."""
+
     def fingerprint(self, config: Any, context: "StageContext") -> Mapping[str, str]:
         """Extra facts that change this stage's output and so belong in its cache key (default none).
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from mocap.pipeline.artifacts import FileSet
 from mocap.pipeline.assets import Asset
-from mocap.pipeline.errors import ConfigError, PluginError
+from mocap.pipeline.errors import ConfigError, MocapError, PluginError
 from mocap.pipeline.formats import WriteOptions
 from mocap.pipeline.registry import get_format, writer_for
 from mocap.pipeline.stage import Stage, StageContext
@@ -80,6 +80,17 @@ class ExportStage(Stage):
         if config.skeleton == "source" and "rig" in available and "mapping" in available:
             return ("rig", "source", "mapping")
         return ("source",)
+
+    def prepare(self, config: ExportConfig) -> None:
+        """Read and map the target character, once per process: a batch's clips share it. (It is
+        mapped onto the default rig here; with another ``stages.map.rig``, each clip maps it.)"""
+        if config.skeleton == "target":
+            from mocap.stages.map import load_character
+
+            try:
+                load_character(Path(config.target))
+            except MocapError as exc:
+                raise ConfigError(f"stages.export.target: {' '.join(str(exc).split())}") from None
 
     def assets(self, config: ExportConfig) -> Mapping[str, Asset]:
         """The target character, when there is one."""

@@ -48,8 +48,9 @@ from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig, load_rig
 
 from .mapping import Mapping
-from .reference import clip_reference, source_pose
+from .reference import SourcePose, clip_reference, source_pose
 from .retarget import retarget
+from .topology import NotHumanoid
 
 __all__ = ["EASE_S", "Character", "RootMotion", "bind_pose", "load_character", "onto_character", "read_character"]
 
@@ -72,6 +73,9 @@ class Character:
         mapping: its joints assigned to the rig.
         rig_world: ``(B, 4)`` the rig bones' world rotations in the mapped bind pose (``M_b``).
         rig_root: ``(3,)`` the rig root's position in the mapped bind pose.
+        rig_ankles: side -> ``(3,)`` the rig's ankle there.
+        soles: side -> ``(P, 3)`` the foot's points (its skin's vertices, else its joints and end
+            sites) in the ankle joint's frame: a foot stays above the floor as they do.
         scale: rig leg length / the character's.
         floor: height of the bind pose's floor (m).
         rig: the rig it was mapped onto.
@@ -82,6 +86,8 @@ class Character:
     mapping: Mapping
     rig_world: np.ndarray
     rig_root: np.ndarray
+    rig_ankles: dict[str, np.ndarray]
+    soles: dict[str, np.ndarray]
     scale: float
     floor: float
     rig: Rig
@@ -157,8 +163,8 @@ def _map(poses: Motion, path: Path, rig: Rig) -> Character:
     pose = source_pose(poses)
     try:
         mapping, _ = detect_mapping(poses.skeleton, MapConfig(), points=pose.points)
-    except MocapError as exc:
-        raise InputError(path, f"cannot be the target character: {' '.join(str(exc).split())}") from None
+    except NotHumanoid as exc:
+        raise InputError(path, f"cannot be the target character: not a humanoid skeleton: {'; '.join(exc.problems)}{exc.hint}") from None
     missing = [b for b in ("hip", *(f"{s}_{p}" for s in _SIDES for p in ("upper_leg", "lower_leg", "foot"))) if not mapping.chains.get(b)]
     if missing:
         raise InputError(path, f"cannot be the target character: no joint for the rig's {', '.join(missing)}")
@@ -168,8 +174,31 @@ def _map(poses: Motion, path: Path, rig: Rig) -> Character:
     reference = clip_reference(pose, mapping, character.skeleton, frame_time_s=float(character.frame_time_s))
     mapped = retarget(character, mapping, rig, pose=pose, reference=reference)
     positions, world = forward_kinematics(mapped.motion)
-    floor = float(np.min(skinned_vertices(character)[0, :, 1] if character.mesh is not None else pose.points[0, :, 1]))
-    return Character(path=path, bind=character, mapping=mapping, rig_world=world[0], rig_root=positions[0, 0], scale=mapped.scale, floor=floor, rig=rig)
+    skin = skinned_vertices(character)[0] if character.mesh is not None else None
+    floor = float(np.min(skin[:, 1] if skin is not None else pose.points[0, :, 1]))
+    soles = {side: _sole(character, pose, mapping.chains[f"{side}_foot"][0], skin) for side in _SIDES}
+    names = mapped.motion.skeleton.names
+    ankles = {side: positions[0, names.index(f"{side}_foot")] for side in _SIDES}
+    return Character(path=path, bind=character, mapping=mapping, rig_world=world[0], rig_root=positions[0, 0], rig_ankles=ankles, soles=soles, scale=mapped.scale,
+                     floor=floor, rig=rig)
+
+
+def _sole(character: Motion, pose: SourcePose, ankle: int, skin: np.ndarray | None) -> np.ndarray:
+    """The points ``(P, 3)`` of the foot below ``ankle`` in the ankle's frame: the skin's vertices
+    bound mostly to the foot's joints, else the joints and end sites of the foot."""
+    skeleton = character.skeleton
+    below = _subtree(skeleton.parents, ankle)
+    mesh = character.mesh
+    points = None
+    if mesh is not None and skin is not None and mesh.weight_joint is not None and mesh.weight_vertex is not None and mesh.weight_value is not None:
+        foot = np.array([skeleton.index(n) in below for n in mesh.skin_joints])
+        share = np.bincount(mesh.weight_vertex, weights=np.where(foot[mesh.weight_joint], mesh.weight_value, 0.0), minlength=mesh.num_vertices)
+        if np.any(share >= 0.5):
+            points = skin[share >= 0.5]
+    if points is None:
+        joints = [j for j in below] + [skeleton.num_joints + i for i, p in enumerate(skeleton.end_site_parents) if p in below]
+        points = pose.points[0, joints]
+    return rot.rotate(rot.conjugate(pose.rotations[0, ankle]), points - pose.points[0, ankle])
 
 
 def _standing(points: np.ndarray, mapping: Mapping) -> int:
@@ -225,12 +254,12 @@ def onto_character(rig_motion: Motion, character: Character, *, root_motion: Roo
     hips = bind_pos[pelvis] + lift + (rig_pos[:, 0] - character.rig_root * size) / (character.scale * size)  # (F, 3); a rig scaled to its source too
     left, right = (character.leg(side)[0] for side in _SIDES)
     lateral = rot.rotate(world[:, pelvis], rot.rotate(rot.conjugate(bind_world[pelvis]), _unit(bind_pos[left] - bind_pos[right])))
-    hips, world = _legs(rig_motion, rig_pos, character, hips, world, bind_pos + lift, lateral)
+    hips, world = _legs(rig_motion, rig_pos, character, hips, world, bind_pos + lift, lateral, size)
     return _assemble(rig_motion, character, world, hips, bind_pos + lift, root_motion)
 
 
 def _legs(rig_motion: Motion, rig_pos: np.ndarray, character: Character, hips: np.ndarray, world: np.ndarray, bind_pos: np.ndarray,
-          lateral: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+          lateral: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
     """The hips lowered where a planted foot could not reach, and the legs solved for their ankles."""
     dt = float(rig_motion.frame_time_s)
     rig_names = [b.name for b in character.rig.bones]
@@ -241,8 +270,12 @@ def _legs(rig_motion: Motion, rig_pos: np.ndarray, character: Character, hips: n
     for side in _SIDES:
         hip, knee, ankle = character.leg(side)
         lengths[side] = (float(np.linalg.norm(bind_pos[knee] - bind_pos[hip])), float(np.linalg.norm(bind_pos[ankle] - bind_pos[knee])))
-        down = planted(rig_pos[:, rig_names.index(f"{side}_foot")], dt)
-        goals[side] = _ankle_goal(positions[:, ankle], down, float(bind_pos[ankle, 1]), max(1, round(EASE_S / dt)))
+        rig_ankle = rig_pos[:, rig_names.index(f"{side}_foot")]
+        down = planted(rig_ankle, dt)
+        rise = (rig_ankle[:, 1] - character.rig_ankles[side][1] * size) / (character.scale * size)  # a heel up lifts the ankle
+        goals[side] = _ankle_goal(positions[:, ankle], down, float(bind_pos[ankle, 1]), rise, max(1, round(EASE_S / dt)))
+        sole = rot.rotate(world[:, ankle, None], character.soles[side][None])[..., 1].min(axis=1)  # (F,) the foot's lowest point
+        goals[side][:, 1] = np.maximum(goals[side][:, 1], -sole)  # the foot's lowest point on or above the floor
     drop = np.zeros(len(hips))
     for side in _SIDES:
         hip = character.leg(side)[0]
@@ -256,9 +289,10 @@ def _legs(rig_motion: Motion, rig_pos: np.ndarray, character: Character, hips: n
     return hips, world
 
 
-def _ankle_goal(ankle: np.ndarray, down: np.ndarray, height: float, ease: int) -> np.ndarray:
+def _ankle_goal(ankle: np.ndarray, down: np.ndarray, height: float, rise: np.ndarray, ease: int) -> np.ndarray:
     """Where an ankle ``(F, 3)`` goes: held over each plant (gaps shorter than ``ease`` frames
-    closed), at ``height`` while held and never below it."""
+    closed), at ``height`` plus the rig ankle's ``rise`` ``(F,)`` over its standing height while
+    held."""
     down = down.copy()
     runs = _runs(down)
     for (_, end), (start, _) in itertools.pairwise(runs):
@@ -268,8 +302,7 @@ def _ankle_goal(ankle: np.ndarray, down: np.ndarray, height: float, ease: int) -
     weight = np.zeros(len(ankle))
     held = np.zeros_like(ankle)
     for start, end in _runs(down):
-        spot = np.array([*ankle[start:end].mean(axis=0)])
-        spot[1] = height
+        spot = ankle[start:end].mean(axis=0)
         lo, hi = max(0, start - ease), min(len(ankle), end + ease)
         ramp = np.ones(hi - lo)
         before, after = start - lo, hi - end
@@ -278,10 +311,9 @@ def _ankle_goal(ankle: np.ndarray, down: np.ndarray, height: float, ease: int) -
             ramp[-after:] = (np.arange(after)[::-1] + 1) / (after + 1)
         take = ramp > weight[lo:hi]
         held[lo:hi][take] = spot
+        held[lo:hi, 1] = np.where(take, height + np.maximum(rise[lo:hi], 0.0), held[lo:hi, 1])
         weight[lo:hi] = np.maximum(weight[lo:hi], ramp)
-    goal = goal + (held - goal) * weight[:, None]
-    goal[:, 1] = np.maximum(goal[:, 1], height)
-    return goal
+    return goal + (held - goal) * weight[:, None]
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
