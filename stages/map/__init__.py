@@ -5,9 +5,9 @@ their scores, the :class:`~.mapping.Mapping` they give), :mod:`.topology` (mappi
 the refusal of non-humanoids), :mod:`.reference` (the clip's world pose and standing reference),
 :mod:`.retarget` (the motion onto the rig from world bone directions, in the phases of
 :mod:`.aims`, :mod:`.legs`, :mod:`.projection` and :mod:`.feet`), :mod:`.measures` (how faithful
-the result is), :mod:`.back` (a rig motion back onto the source), :mod:`.character` (a rig motion onto the
-user's own character). Consumes ``source``, produces
-``rig`` and the ``mapping`` report. ``README.md`` beside this file lists the gotchas.
+the result is), :mod:`.back` (a rig motion back onto the source), :mod:`.character` (the user's
+own character, read and mapped), :mod:`.onto` and :mod:`.stance` (a rig motion on it, its feet
+kept planted). Consumes ``source``, produces ``rig`` and the ``mapping`` report. ``README.md`` beside this file lists the gotchas.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
 
 from .back import to_source
-from .character import Character, load_character, onto_character
+from .character import Character, load_character
 from .geometry import bone_segments
 from .mapping import (
     Mapping,
@@ -42,6 +42,7 @@ from .mapping import (
     resolve,
 )
 from .measures import mapping_measures
+from .onto import onto_character
 from .reference import (
     Reference,
     clip_reference,
