@@ -87,8 +87,8 @@ def _batch_options(parser: argparse.ArgumentParser) -> None:
 
 def _target_options(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
     parser.add_argument("--target", type=Path, required=required, metavar="CHARACTER",
-                        help="put the motion on this character (FBX, GLB/glTF/VRM, BVH; with or without mesh and animation): "
-                             "stages.export.skeleton=\"target\"")
+                        help="put the motion on this character (FBX, GLB/glTF/VRM, BVH; with or without mesh and animation), "
+                             "and draw it in the preview: stages.export.skeleton and stages.preview.body = \"target\"")
     parser.add_argument("--in-place", action="store_true",
                         help="take the horizontal travel off the hips (onto the character's root bone where it has one)")
 
@@ -97,7 +97,9 @@ def _with_target(args: argparse.Namespace) -> None:
     """``--target`` and ``--in-place`` as overrides of ``[stages.export]`` (the path made absolute, so
     workers and farm tasks see the same file)."""
     if getattr(args, "target", None) is not None:
-        args.overrides = [*args.overrides, 'stages.export.skeleton="target"', "stages.export.target=" + json.dumps(str(args.target.resolve()))]
+        target = json.dumps(str(args.target.resolve()))
+        args.overrides = [*args.overrides, 'stages.export.skeleton="target"', f"stages.export.target={target}",
+                          'stages.preview.body="target"', f"stages.preview.target={target}"]
     if getattr(args, "in_place", False):
         args.overrides = [*args.overrides, 'stages.export.root_motion="in_place"']
 

@@ -22,20 +22,20 @@ import functools
 import json
 import os
 import tempfile
-from concurrent.futures import Future, ThreadPoolExecutor
-from importlib import metadata
 from collections.abc import Mapping
-from dataclasses import dataclass
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, replace
+from importlib import metadata
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from mocap.pipeline.artifacts import FileSet
-from mocap.pipeline.conventions import RIG_BONES
-from mocap.pipeline.errors import ConfigError, StageError
-from mocap.pipeline.motion import Motion
 from mocap.pipeline.assets import Asset
+from mocap.pipeline.conventions import RIG_BONES
+from mocap.pipeline.errors import ConfigError, MocapError, StageError
+from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
 
@@ -54,13 +54,19 @@ class PreviewConfig:
         contact_sheet: frames on the contact sheet; ``contact_columns`` of them per row.
         gif_width: pixels across the GIF (its frames are the rendered ones, scaled).
         gif_max_frames: at most this many GIF frames (a long clip's GIF skips rendered frames evenly).
-        ghost: draw the tracked reference see-through beside the simulated character.
+        ghost: draw the tracked reference see-through beside the simulated character (with
+            ``body = "rig"``).
         camera_angle: degrees around the character from its front toward its left (90: its left side).
         camera_elevation: degrees, negative looking down. ``camera_distance``: meters.
         shadow_size: the key light's shadow map in pixels (0: no shadows). ``samples``: multisampling.
         gl: the OpenGL backend: ``egl`` (headless), ``osmesa`` or ``glfw`` (needs a display);
             empty takes ``MUJOCO_GL`` and else ``egl``.
         rig: the rig preset whose character is drawn.
+        body: "rig" (the rig's capsules) or "target" (the character of ``target``, its skinned
+            mesh, or a capsule body on its skeleton when it has none, in the motion put on it as
+            ``[stages.export] skeleton = "target"`` puts it).
+        target: with ``body = "target"``, the character file (``--target`` sets it with
+            ``stages.export.target``).
     """
 
     width: int = 640
@@ -80,8 +86,12 @@ class PreviewConfig:
     samples: int = 0
     gl: str = ""
     rig: str = "paper18"
+    body: Literal["rig", "target"] = "rig"
+    target: str = ""
 
     def __post_init__(self) -> None:
+        if self.body == "target" and not self.target:
+            raise ConfigError('stages.preview.body: "target" needs stages.preview.target, the character file to draw')
         for name, low, high in (("width", 16, 8192), ("height", 16, 8192), ("step", 1, 100000), ("contact_sheet", 1, 400),
                                 ("contact_columns", 1, 40), ("gif_width", 16, 4096), ("gif_max_frames", 2, 100000), ("shadow_size", 0, 16384), ("samples", 0, 16)):
             value = getattr(self, name)
@@ -110,6 +120,10 @@ def _versions() -> str:
     return f"mujoco {mujoco_version()}, OpenImageIO {oiio}"
 
 
+#: About how tall the rig stands: the camera's distance is set for it.
+_RIG_HEIGHT_M = 1.8
+
+
 def _evenly(count: int, total: int) -> list[int]:
     return sorted({int(round(x)) for x in np.linspace(0, total - 1, min(count, total))})
 
@@ -125,12 +139,25 @@ class PreviewStage(Stage):
 
     def inputs_for(self, config: PreviewConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
         motion = "rig" if "rig" in available else "source"  # source: a clip already on the rig (the demo walk)
-        extras = [n for n in ("reference", "trace", "tracking", "files") if n in available and (n != "reference" or config.ghost)]
+        extras = [n for n in ("reference", "trace", "tracking", "files") if n in available and (n != "reference" or (config.ghost and config.body == "rig"))]
         return (motion, *extras) if motion in available else ()
 
     def assets(self, config: PreviewConfig) -> Mapping[str, Asset]:
-        """The rig whose character is drawn."""
-        return rig_assets(config.rig, "stages.preview.rig")
+        """The rig whose character is drawn, and the user's character when it is drawn instead."""
+        found: dict[str, Asset] = dict(rig_assets(config.rig, "stages.preview.rig"))
+        if config.body == "target":
+            found["stages.preview.target"] = Path(config.target)
+        return found
+
+    def prepare(self, config: PreviewConfig) -> None:
+        """Read and map the character to draw, once per process (shared with export's)."""
+        if config.body == "target":
+            from mocap.stages.map import load_character
+
+            try:
+                load_character(Path(config.target), config.rig)
+            except MocapError as exc:
+                raise ConfigError(f"stages.preview.target: {' '.join(str(exc).split())}") from None
 
     def fingerprint(self, config: PreviewConfig, context: StageContext) -> Mapping[str, str]:
         return {"clip": context.clip, "renderer": _versions()}
@@ -156,6 +183,18 @@ class PreviewStage(Stage):
         camera = Camera(angle_deg=config.camera_angle, elevation_deg=config.camera_elevation, distance_m=config.camera_distance)
         backend = config.gl or os.environ.get("MUJOCO_GL", "").lower() or "egl"
         rig = load_rig(config.rig)
+        skin, dressed, hips, size = None, None, None, 1.0
+        if config.body == "target":
+            from mocap.stages.map import load_character, onto_character
+
+            from .skin import bone_poses, joint_path, skin_of
+
+            character = load_character(Path(config.target), config.rig)
+            skin = skin_of(character.bind)
+            on_character = onto_character(motion, character)
+            dressed, hips = bone_poses(skin, on_character), joint_path(on_character, character.pelvis)
+            size = max(1.0, float(np.ptp(skin.vertices[:, 2])) / _RIG_HEIGHT_M)  # a taller character: the camera steps back
+            camera = replace(camera, distance_m=camera.distance_m * size)
         files: dict[str, bytes] = dict(inputs["files"].files) if "files" in inputs else {}
         picks = [rows[i] for i in _evenly(config.contact_sheet, len(rows))]
         gif_stride = max(1, -(-len(rows) // config.gif_max_frames))  # rendered frames per GIF frame
@@ -170,13 +209,18 @@ class PreviewStage(Stage):
         encoded: dict[str, Future[bytes]] = {}
         # Encoding runs beside the rendering (both release the GIL): one worker keeps the order simple.
         with tempfile.TemporaryDirectory(prefix="mocap-preview-") as tmp, ThreadPoolExecutor(max_workers=1) as encoder, open_scene(
-                rig, config.width, config.height, backend=backend, shadow_size=config.shadow_size, samples=config.samples) as scene:
+                rig, config.width, config.height, backend=backend, shadow_size=config.shadow_size, samples=config.samples, skin=skin) as scene:
             scratch = Path(tmp)  # OpenImageIO writes each frame here before its bytes are read
             qpos = motion_qpos(scene.character, motion)
+            if hips is not None:  # the hidden rig goes where the character's hips go: the camera and the key light follow them
+                qpos[:, :3] = hips
             ghost = motion_qpos(scene.character, reference) if reference is not None else None
-            lookat, azimuth = camera_path(qpos, fps, camera, heading_from=ghost)  # the simulated hip: the camera stays with a fall
+            lookat, azimuth = camera_path(qpos, fps, camera, heading_from=ghost, size=size)
+            if skin is not None:  # a character's proportions are its own (a cartoon's head): look at its middle
+                lookat[:, 2] += 0.45 * float(np.ptp(skin.vertices[:, 2])) - float(np.median(lookat[:, 2]))  # the simulated hip: the camera stays with a fall
             for k, row in enumerate(rows):
-                pixels = scene.render(qpos[row], lookat[row], azimuth, camera, None if ghost is None else ghost[row])
+                bones = None if dressed is None else (dressed[0][row], dressed[1][row])
+                pixels = scene.render(qpos[row], lookat[row], azimuth, camera, None if ghost is None else ghost[row], bones)
                 level = None if levels is None else int(levels[k])
                 pixels = caption(pixels, f"{clip}   frame {row:04d}   {row / fps:6.2f} s", level)
                 if config.frames:

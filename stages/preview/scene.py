@@ -24,10 +24,14 @@ from mocap.pipeline.errors import StageError
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
 
+from .skin import Skin, add_skin
+
 __all__ = ["Camera", "Scene", "open_scene", "motion_qpos"]
 
 _BACKENDS = ("egl", "osmesa", "glfw")
 _GHOST_RGBA = (0.95, 0.55, 0.2, 0.3)
+#: The geom group the rig's capsules go to when a skin is drawn instead (not rendered).
+_HIDDEN_GROUP = 5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -112,9 +116,10 @@ def _smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 class Scene:
     """An offscreen renderer of one character. Use as a context manager; ``render`` gives
-    ``(height, width, 3)`` uint8 frames, top row first."""
+    ``(height, width, 3)`` uint8 frames, top row first. With a ``skin`` (:mod:`.skin`), the
+    character drawn is that skin, posed by ``render``'s ``bones``; the rig's capsules are hidden."""
 
-    def __init__(self, character: object, width: int, height: int, backend: str) -> None:
+    def __init__(self, character: object, width: int, height: int, backend: str, skin: Skin | None = None) -> None:
         self.character = character
         self.model = character.model
         self.width, self.height = width, height
@@ -132,6 +137,12 @@ class Scene:
         self._viewport = mujoco.MjrRect(0, 0, width, height)
         self._pixels = np.empty((height, width, 3), dtype=np.uint8)
         self._bodies = np.flatnonzero(self.model.geom_bodyid > 0)  # the character's geoms, not the floor
+        self._skin_bodies = np.zeros(0, dtype=np.int64)
+        if skin is not None:
+            self.model.geom_group[self._bodies] = _HIDDEN_GROUP
+            self.option.geomgroup[_HIDDEN_GROUP] = 0
+            ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"skin_bone_{k}") for k in range(len(skin.joints))]
+            self._skin_bodies = self.model.body_mocapid[ids]
 
     def __enter__(self) -> Scene:
         return self
@@ -145,8 +156,14 @@ class Scene:
             self._gl.free()
             self._gl = None
 
-    def render(self, qpos: np.ndarray, lookat: np.ndarray, azimuth_deg: float, camera: Camera, ghost_qpos: np.ndarray | None = None) -> np.ndarray:
+    def render(self, qpos: np.ndarray, lookat: np.ndarray, azimuth_deg: float, camera: Camera, ghost_qpos: np.ndarray | None = None,
+               bones: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """One frame: the rig at ``qpos`` (hidden under a skin), the skin's mocap bodies at ``bones``
+        (positions ``(K, 3)``, orientations ``(K, 4)``), the ghost at ``ghost_qpos``."""
         self.data.qpos[:] = qpos
+        if bones is not None:
+            self.data.mocap_pos[self._skin_bodies] = bones[0]
+            self.data.mocap_quat[self._skin_bodies] = bones[1]
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)  # the centre of mass the key light tracks
         mujoco.mj_camlight(self.model, self.data)  # lights and cameras are placed here, not in mj_kinematics
@@ -175,22 +192,29 @@ class Scene:
             self.scene.ngeom += 1
 
 
-def open_scene(rig: Rig, width: int, height: int, *, backend: str, shadow_size: int = 1024, samples: int = 0) -> Scene:
-    """A :class:`Scene` of ``rig``'s character, ``width`` x ``height`` pixels."""
+def open_scene(rig: Rig, width: int, height: int, *, backend: str, shadow_size: int = 1024, samples: int = 0, skin: Skin | None = None) -> Scene:
+    """A :class:`Scene` of ``rig``'s character, ``width`` x ``height`` pixels; with ``skin``, that
+    skin drawn in its place."""
     from mocap.stages.track.body import build_character
 
-    character = build_character(rig, timestep_s=0.005, decorate=lambda spec: _decorate(spec, width, height, shadow_size, samples))
-    return Scene(character, width, height, backend)
+    def decorate(spec: mujoco.MjSpec) -> None:
+        _decorate(spec, width, height, shadow_size, samples)
+        if skin is not None:
+            add_skin(spec, skin)
+
+    character = build_character(rig, timestep_s=0.005, decorate=decorate)
+    return Scene(character, width, height, backend, skin)
 
 
-def camera_path(qpos: np.ndarray, fps: float, camera: Camera, heading_from: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+def camera_path(qpos: np.ndarray, fps: float, camera: Camera, heading_from: np.ndarray | None = None, size: float = 1.0) -> tuple[np.ndarray, float]:
     """Points to look at ``(F, 3)`` (the hip of ``qpos``, smoothed; its height held near standing)
     and the camera's azimuth in degrees, from the mean heading of ``heading_from`` (default
-    ``qpos``: the reference's walk, not the way a fallen body lies)."""
+    ``qpos``: the reference's walk, not the way a fallen body lies). ``size``: the character's
+    height over the rig's."""
     hip = qpos[:, :3]
     window = max(1, int(round(camera.smoothing_s * fps)) | 1)
     lookat = _smooth(hip, window)
-    lookat[:, 2] = np.clip(lookat[:, 2], 0.35, 1.2) * 0.85
+    lookat[:, 2] = np.clip(lookat[:, 2], 0.35 * size, 1.2 * size) * 0.85
     forward = rot.rotate((qpos if heading_from is None else heading_from)[:, 3:7], np.array([1.0, 0.0, 0.0]))
     heading = math.degrees(math.atan2(float(forward[:, 1].mean()), float(forward[:, 0].mean())))
     # The camera sits at angle_deg from the front toward the left; it looks back at the character.
