@@ -35,6 +35,9 @@ class ExportConfig:
             are from the working folder.
         root_motion: "keep" (the hips travel) or "in_place" (the horizontal travel is taken off
             the hips, and put on the target's root bone above them where it has one).
+        hands: on the target, "directions" (its arms point as the rig's) or "positions" (its
+            wrists where the rig's are from the middle of its shoulders, scaled by arm length:
+            hands that meet still meet).
         units: "source" (the unit the input, or the target, was read in; meters for the rig) or a
             unit name.
         up_axis: "source", "y" or "z".
@@ -44,6 +47,7 @@ class ExportConfig:
     skeleton: Literal["rig", "source", "target"] = "rig"
     target: str = ""
     root_motion: Literal["keep", "in_place"] = "keep"
+    hands: Literal["directions", "positions"] = "directions"
     units: str = "source"
     up_axis: Literal["source", "y", "z"] = "source"
 
@@ -102,7 +106,7 @@ class ExportStage(Stage):
 
     def run(self, inputs: Mapping[str, Any], config: ExportConfig, context: StageContext) -> Mapping[str, Any]:
         if config.skeleton == "target":
-            motion = _onto_target(inputs["rig"], Path(config.target), inputs["mapping"].data, config.root_motion)
+            motion = _onto_target(inputs["rig"], Path(config.target), inputs["mapping"].data, config)
         elif "mapping" in inputs:
             motion = _back_onto_source(inputs["rig"], inputs["source"], inputs["mapping"].data)
         else:
@@ -120,11 +124,11 @@ class ExportStage(Stage):
         return {"files": FileSet(files)}
 
 
-def _onto_target(rig_motion: Any, path: Path, report: Mapping[str, Any], root_motion: Literal["keep", "in_place"]) -> Any:
+def _onto_target(rig_motion: Any, path: Path, report: Mapping[str, Any], config: ExportConfig) -> Any:
     """The rig motion on the target character (read and mapped once per process)."""
     from mocap.stages.map import load_character, onto_character
 
-    return onto_character(rig_motion, load_character(path, str(report.get("rig", "paper18"))), root_motion=root_motion)
+    return onto_character(rig_motion, load_character(path, str(report.get("rig", "paper18"))), root_motion=config.root_motion, hands=config.hands)
 
 
 def _in_place(motion: Any) -> Any:

@@ -37,6 +37,7 @@ from .topology import NotHumanoid
 __all__ = ["SIDES", "Character", "bind_pose", "load_character", "read_character"]
 
 SIDES = ("left", "right")
+_LIMB_BONES = {"leg": ("upper_leg", "lower_leg", "foot"), "arm": ("upper_arm", "lower_arm", "hand")}
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,9 +59,12 @@ class Character:
         owner: ``(J,)`` the rig bone each joint turns with, -1 for joints the rig does not drive.
         bind_world: ``(J, 4)`` the joints' world rotations in the bind pose.
         bind_pos: ``(J, 3)`` their positions, the floor at y = 0.
-        lateral: ``(3,)`` the body's left (from the right hip joint to the left) in the pelvis' frame.
-        legs: side -> ``(thigh, shin)`` joint indices ``(K,)`` that turn with the thigh (the hip
-            joint and its helpers) and with the shin (the knee joint and its helpers).
+        limbs: ``"left_leg"``, ``"right_leg"``, ``"left_arm"``, ``"right_arm"`` -> the joint indices
+            ``(K,)`` that turn with the limb's upper bone (its top joint and its helpers: the
+            thigh) and with its lower bone (the shin); arms only where the mapping has hands.
+        bends: the same keys -> ``(3,)`` the normal of the limb's bending plane where it is
+            straight, in the pelvis' frame (a knee: the body's left; an elbow: across the arm,
+            so that it bends forward).
     """
 
     path: Path
@@ -76,16 +80,21 @@ class Character:
     owner: np.ndarray
     bind_world: np.ndarray
     bind_pos: np.ndarray
-    lateral: np.ndarray
-    legs: dict[str, tuple[np.ndarray, np.ndarray]]
+    limbs: dict[str, tuple[np.ndarray, np.ndarray]]
+    bends: dict[str, np.ndarray]
 
     @property
     def pelvis(self) -> int:
         return self.mapping.chains["hip"][0]
 
     def leg(self, side: str) -> tuple[int, int, int]:
-        """Target joints ``(hip, knee, ankle)`` of a leg."""
-        return tuple(self.mapping.chains[f"{side}_{b}"][0] for b in ("upper_leg", "lower_leg", "foot"))  # type: ignore[return-value]
+        """The character's joints ``(hip, knee, ankle)`` of a leg."""
+        return self.limb(f"{side}_leg")
+
+    def limb(self, name: str) -> tuple[int, int, int]:
+        """The character's joints ``(top, middle, end)`` of ``"left_leg"``, ..., ``"right_arm"``."""
+        side, kind = name.split("_")
+        return tuple(self.mapping.chains[f"{side}_{b}"][0] for b in _LIMB_BONES[kind])  # type: ignore[return-value]
 
 
 def bind_pose(motion: Motion) -> Motion:
@@ -175,14 +184,25 @@ def _map(poses: Motion, path: Path, rig: Rig) -> Character:
     bind_pos = pose.points[0, : character.skeleton.num_joints] - np.array([0.0, floor, 0.0])
     bind_world = pose.rotations[0]
     pelvis = mapping.chains["hip"][0]
-    lateral = rot.rotate(rot.conjugate(bind_world[pelvis]), (bind_pos[left] - bind_pos[right]) / np.linalg.norm(bind_pos[left] - bind_pos[right]))
-    legs = {}
+    to_pelvis = rot.conjugate(bind_world[pelvis])
+    lateral = rot.rotate(to_pelvis, _unit(bind_pos[left] - bind_pos[right]))
+    up = rot.rotate(to_pelvis, np.array([0.0, 1.0, 0.0]))
+    limbs, bends = {}, {}
     for side in SIDES:
-        hip, knee, ankle = (mapping.chains[f"{side}_{b}"][0] for b in ("upper_leg", "lower_leg", "foot"))
-        below_hip, below_knee, below_ankle = (_subtree(parents, j) for j in (hip, knee, ankle))
-        legs[side] = (np.array(sorted(below_hip - below_knee)), np.array(sorted(below_knee - below_ankle)))
+        for kind, bones in _LIMB_BONES.items():
+            if not all(mapping.chains.get(f"{side}_{b}") for b in bones):
+                continue
+            top, middle, end = (mapping.chains[f"{side}_{b}"][0] for b in bones)
+            below_top, below_middle, below_end = (_subtree(parents, j) for j in (top, middle, end))
+            limbs[f"{side}_{kind}"] = (np.array(sorted(below_top - below_middle)), np.array(sorted(below_middle - below_end)))
+            if kind == "leg":
+                bends[f"{side}_{kind}"] = lateral
+            else:  # an elbow bends the forearm forward: about the upper arm's line crossed with forward
+                arm = rot.rotate(to_pelvis, _unit(bind_pos[middle] - bind_pos[top]))
+                forward = _unit(np.cross(lateral, up))
+                bends[f"{side}_{kind}"] = _unit(np.cross(arm, forward) if abs(arm @ forward) < 0.9 else np.cross(arm, -up))
     return Character(path=path, bind=character, mapping=mapping, rig_world=world[0], rig_root=positions[0, 0], rig_ankles=ankles, soles=soles,
-                     scale=mapped.scale, floor=floor, rig=rig, owner=owner, bind_world=bind_world, bind_pos=bind_pos, lateral=lateral, legs=legs)
+                     scale=mapped.scale, floor=floor, rig=rig, owner=owner, bind_world=bind_world, bind_pos=bind_pos, limbs=limbs, bends=bends)
 
 
 def _sole(character: Motion, pose: SourcePose, ankle: int, skin: np.ndarray | None) -> np.ndarray:
@@ -234,6 +254,10 @@ def load_character(path: Path, rig: str = "paper18") -> Character:
     if found is None:
         found = _LOADED[key] = _map(read_character(Path(path)), Path(path), load_rig(rig))
     return found
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
 def _ancestors(parents: tuple[int, ...], joint: int) -> set[int]:

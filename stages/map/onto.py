@@ -9,7 +9,9 @@
 2. **Root.** The hips move as the rig's root moves from where the mapped bind pose put it, scaled
    by the ratio of leg lengths, on the character's floor.
 3. **Contacts** (:mod:`.stance`): planted feet held, at the character's proportions, legs solved
-   by two-bone IK, feet above the floor.
+   by two-bone IK, feet above the floor; optionally (``hands = "positions"``) the wrists where the
+   rig's are from the middle of its shoulders, scaled by arm length, so that hands that meet (a
+   clap, a two-handed grip) still do.
 4. **Root motion.** ``"keep"``: the hips carry the travel (a root bone above them stays at rest).
    ``"in_place"``: the horizontal travel is taken off the hips and, where the character has a
    root bone above them, written on that bone instead.
@@ -33,21 +35,26 @@ from mocap.pipeline.kinematics import forward_kinematics
 from mocap.pipeline.motion import Motion
 
 from .character import Character
-from .stance import place_feet
+from .stance import place_feet, place_hands
 
-__all__ = ["RootMotion", "onto_character"]
+__all__ = ["Hands", "RootMotion", "onto_character"]
 
 RootMotion = Literal["keep", "in_place"]
+Hands = Literal["directions", "positions"]
 
 
-def onto_character(rig_motion: Motion, character: Character, *, root_motion: RootMotion = "keep") -> Motion:
-    """``rig_motion`` ``(F frames)`` on the character (see the module docstring)."""
+def onto_character(rig_motion: Motion, character: Character, *, root_motion: RootMotion = "keep", hands: Hands = "directions") -> Motion:
+    """``rig_motion`` ``(F frames)`` on the character (see the module docstring). ``hands``:
+    "directions" (the arms' bones point as the rig's) or "positions" (the wrists where the rig's
+    are from the middle of its shoulders, scaled by arm length: hands that meet stay met)."""
     rig_pos, rig_world = forward_kinematics(rig_motion)
     # A rig scaled to its source (stages.map.scale = "source") moves in its own size.
     size = float(np.linalg.norm(np.asarray(rig_motion.skeleton.offsets_m)[1:]) / np.linalg.norm(np.asarray(character.rig.skeleton().offsets_m)[1:]))
     hips = character.bind_pos[character.pelvis] + (rig_pos[:, 0] - character.rig_root * size) / (character.scale * size)
     world, positions = pose(character, rig_world, hips)
     hips, world = place_feet(character, rig_motion, rig_pos, size, hips, world, positions, lambda h, w: pose(character, None, h, w)[1])
+    if hands == "positions":
+        world = place_hands(character, rig_motion, rig_pos, world, pose(character, None, hips, world)[1])
     return _assemble(rig_motion, character, world, hips, root_motion)
 
 

@@ -28,7 +28,7 @@ from mocap.pipeline.motion import Motion
 
 from .character import SIDES, Character
 
-__all__ = ["EASE_S", "place_feet"]
+__all__ = ["EASE_S", "place_feet", "place_hands", "solve_limb"]
 
 #: Seconds over which a planted ankle's hold eases in before the plant and out after it.
 EASE_S = 0.1
@@ -62,10 +62,31 @@ def place_feet(character: Character, rig_motion: Motion, rig_pos: np.ndarray, si
     if drop.any():
         hips = hips - np.outer(_smooth_max(drop, ease), [0.0, 1.0, 0.0])
         positions = positions_of(hips, world)
-    lateral = rot.rotate(world[:, character.pelvis], character.lateral[None])
     for side in SIDES:
-        world = _solve_leg(world, positions, character.leg(side), character.legs[side], goals[side], lengths[side], lateral)
+        world = solve_limb(world, positions, character, f"{side}_leg", goals[side], lengths[side])
     return hips, world
+
+
+def place_hands(character: Character, rig_motion: Motion, rig_pos: np.ndarray, world: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """The world rotations ``(F, J, 4)`` with both arms solved so that each wrist is where the
+    rig's is from the middle of the rig's shoulders, scaled by the ratio of arm lengths (hands that
+    meet on the rig meet on the character). Left as they are without both arms mapped to hands."""
+    if not all(f"{side}_arm" in character.limbs for side in SIDES):
+        return world
+    rig_names = rig_motion.skeleton.names
+    rig_arm = [rig_names.index(f"{side}_{b}") for side in SIDES for b in ("upper_arm", "lower_arm", "hand")]
+    arms = [character.limb(f"{side}_arm") for side in SIDES]
+    bind_pos = character.bind_pos
+    lengths = [(float(np.linalg.norm(bind_pos[m] - bind_pos[t])), float(np.linalg.norm(bind_pos[e] - bind_pos[m]))) for t, m, e in arms]
+    rig_length = np.mean([np.linalg.norm(rig_pos[:, rig_arm[3 * s + 1]] - rig_pos[:, rig_arm[3 * s]], axis=1)
+                          + np.linalg.norm(rig_pos[:, rig_arm[3 * s + 2]] - rig_pos[:, rig_arm[3 * s + 1]], axis=1) for s in range(2)], axis=0)
+    ratio = (sum(lengths[0]) + sum(lengths[1])) / 2.0 / rig_length  # (F,) the character's arms over the rig's
+    rig_middle = (rig_pos[:, rig_arm[0]] + rig_pos[:, rig_arm[3]]) / 2.0
+    middle = (positions[:, arms[0][0]] + positions[:, arms[1][0]]) / 2.0
+    for s, side in enumerate(SIDES):
+        goal = middle + (rig_pos[:, rig_arm[3 * s + 2]] - rig_middle) * ratio[:, None]
+        world = solve_limb(world, positions, character, f"{side}_arm", goal, lengths[s])
+    return world
 
 
 def _ankle_goal(ankle: np.ndarray, down: np.ndarray, height: float, rise: np.ndarray, ease: int) -> np.ndarray:
@@ -118,20 +139,22 @@ def _smooth_max(values: np.ndarray, width: int) -> np.ndarray:
     return np.maximum(np.convolve(np.pad(peak, width, mode="edge"), kernel / kernel.sum(), mode="valid"), values)
 
 
-def _solve_leg(world: np.ndarray, positions: np.ndarray, leg: tuple[int, int, int], turned: tuple[np.ndarray, np.ndarray], goal: np.ndarray,
-               lengths: tuple[float, float], lateral: np.ndarray) -> np.ndarray:
-    """``world`` with one leg turned so its ankle reaches ``goal`` ``(F, 3)``: the ``turned`` thigh
-    joints by one rotation, the shin joints by another, the foot keeping its own. ``lateral``
-    ``(F, 3)``: the body's left, the knee plane's normal where the leg is straight."""
+def solve_limb(world: np.ndarray, positions: np.ndarray, character: Character, limb: str, goal: np.ndarray, lengths: tuple[float, float]) -> np.ndarray:
+    """``world`` with one limb (``"left_leg"``, ..., ``"right_arm"``) turned so its end joint reaches
+    ``goal`` ``(F, 3)``: its upper bone's joints by one rotation, its lower bone's by another, the
+    foot or hand keeping its own; it bends in its current plane, or where it is straight, about
+    its bend normal (:attr:`Character.bends`). ``positions`` ``(F, J, 3)``: the joints as posed."""
     out = world.copy()
-    _leg_kernel(out, positions, *leg, np.asarray(turned[0], dtype=np.int64), np.asarray(turned[1], dtype=np.int64), np.ascontiguousarray(goal),
-                *lengths, np.ascontiguousarray(lateral))
+    upper, lower = character.limbs[limb]
+    bend = rot.rotate(world[:, character.pelvis], character.bends[limb][None])
+    _limb_kernel(out, positions, *character.limb(limb), np.asarray(upper, dtype=np.int64), np.asarray(lower, dtype=np.int64), np.ascontiguousarray(goal),
+                 *lengths, np.ascontiguousarray(bend))
     return out
 
 
 @njit(cache=True, nogil=True)
-def _leg_kernel(world, positions, hip, knee, ankle, thigh_joints, shin_joints, goal, l1, l2, lateral):  # type: ignore[no-untyped-def]
-    """Two-bone IK per frame (see :func:`_solve_leg`), in place in ``world``."""
+def _limb_kernel(world, positions, hip, knee, ankle, thigh_joints, shin_joints, goal, l1, l2, lateral):  # type: ignore[no-untyped-def]
+    """Two-bone IK per frame (see :func:`solve_limb`), in place in ``world``."""
     for f in range(world.shape[0]):
         top = (positions[f, hip, 0], positions[f, hip, 1], positions[f, hip, 2])
         mid = (positions[f, knee, 0], positions[f, knee, 1], positions[f, knee, 2])

@@ -42,7 +42,7 @@ def test_set_overrides_apply_last_with_toml_values(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "override,message",
     [
-        ("stages.export.formatz=1", "stages.export: unknown key 'formatz'. Valid keys: ['formats', 'root_motion', 'skeleton', 'target', 'units', 'up_axis']"),
+        ("stages.export.formatz=1", "stages.export: unknown key 'formatz'. Valid keys: ['formats', 'hands', 'root_motion', 'skeleton', 'target', 'units', 'up_axis']"),
         ("stages.export.skeleton=bones", "stages.export.skeleton: expected 'rig' or 'source' or 'target', got 'bones'"),
         ("stages.import.up_axis=x", "stages.import.up_axis: expected 'auto' or 'y' or 'z', got 'x'"),
         ('stages.export.formats=["obj"]', "stages.export.formats: Invalid format 'obj'. Available formats: ['bvh', 'fbx', 'glb', 'gltf', 'usd', 'usda', 'usdc']"),

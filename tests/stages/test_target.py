@@ -239,3 +239,27 @@ def test_editing_the_target_recomputes_the_export_only(tmp_path: Path) -> None:
     joint["translation"] = [v * 1.01 for v in joint["translation"]]  # the artist moved a joint
     gltf.write_text(json.dumps(document))
     assert cached_stages(tmp_path / "edited") == ["import", "map", "track"]
+
+
+@pytest.mark.parametrize("path", [KENNEY, CESIUM], ids=lambda p: p.stem)
+def test_hands_at_positions_keep_the_rigs_hand_placement_at_the_characters_arm_length(path: Path, mapped_walk) -> None:  # type: ignore[no-untyped-def]
+    character = load_character(path)
+    free = onto_character(mapped_walk, character)
+    held = onto_character(mapped_walk, character, hands="positions")
+    rig = forward_kinematics(mapped_walk)[0]
+    names = mapped_walk.skeleton.names
+    ours, theirs = forward_kinematics(held)[0], forward_kinematics(free)[0]
+    arms = [character.limb(f"{side}_arm") for side in ("left", "right")]
+    rig_arms = [[names.index(f"{side}_{b}") for b in ("upper_arm", "lower_arm", "hand")] for side in ("left", "right")]
+
+    def span(points, arm):  # type: ignore[no-untyped-def]
+        return np.linalg.norm(points[:, arm[1]] - points[:, arm[0]], axis=1) + np.linalg.norm(points[:, arm[2]] - points[:, arm[1]], axis=1)
+
+    ratio = (span(ours, arms[0]) + span(ours, arms[1])) / (span(rig, rig_arms[0]) + span(rig, rig_arms[1]))
+    middle, rig_middle = (ours[:, arms[0][0]] + ours[:, arms[1][0]]) / 2, (rig[:, rig_arms[0][0]] + rig[:, rig_arms[1][0]]) / 2
+    for arm, rig_arm in zip(arms, rig_arms, strict=True):
+        goal = middle + (rig[:, rig_arm[2]] - rig_middle) * ratio[:, None]
+        assert np.percentile(np.linalg.norm(ours[:, arm[2]] - goal, axis=1), 95) < 0.01  # the wrist where the rig's is, scaled
+        assert np.linalg.norm(theirs[:, arm[2]] - goal, axis=1).mean() > 0.005  # directions alone put it elsewhere
+    legs = [j for side in ("left", "right") for j in character.leg(side)]
+    np.testing.assert_allclose(ours[:, legs], theirs[:, legs], atol=1e-9)  # the legs are left as they were
