@@ -63,6 +63,7 @@ bench: $(VENV)/.bench
 	$(PY) benchmarks/cache_rerun.py
 	$(PY) benchmarks/track_speed.py
 	$(PY) benchmarks/preview_speed.py
+	$(PY) benchmarks/retarget_speed.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo-out converters/*.so

@@ -219,12 +219,13 @@ def test_a_batch_reads_and_maps_the_target_once_per_worker(executor: str, tmp_pa
     assert twenty <= (single if executor == "local" else 2 * single + 1), (single, twenty)
 
 
-def test_editing_the_target_recomputes_the_export_only(tmp_path: Path) -> None:
+def test_editing_the_target_recomputes_the_export_and_the_preview_only(tmp_path: Path) -> None:
     folder = tmp_path / "hero"
     shutil.copytree(DATA / "gltf" / "CesiumMan_gltf", folder)
     (gltf,) = folder.glob("*.gltf")
     cache = tmp_path / "cache"
-    args = ("run", CMU_WALK, "--target", gltf, "--cache-dir", cache, "--set", 'pipeline.stages=["import", "map", "track", "export"]')
+    args = ("run", CMU_WALK, "--target", gltf, "--cache-dir", cache, "--preview", "--set", "stages.preview.width=64", "--set", "stages.preview.height=64",
+            "--set", "stages.preview.step=60", "--set", "stages.preview.frames=false")
 
     def cached_stages(out: Path) -> list[str]:
         done = run_cli(*args[:2], "-o", out, *args[2:])
@@ -233,7 +234,7 @@ def test_editing_the_target_recomputes_the_export_only(tmp_path: Path) -> None:
         return list(result["cached_stages"])
 
     assert cached_stages(tmp_path / "first") == []
-    assert cached_stages(tmp_path / "again") == ["import", "map", "track", "export"]
+    assert cached_stages(tmp_path / "again") == ["import", "map", "track", "export", "preview"]
     document = json.loads(gltf.read_text())
     joint = next(n for n in document["nodes"] if "translation" in n and "mesh" not in n and n.get("children"))
     joint["translation"] = [v * 1.01 for v in joint["translation"]]  # the artist moved a joint
@@ -263,3 +264,13 @@ def test_hands_at_positions_keep_the_rigs_hand_placement_at_the_characters_arm_l
         assert np.linalg.norm(theirs[:, arm[2]] - goal, axis=1).mean() > 0.005  # directions alone put it elsewhere
     legs = [j for side in ("left", "right") for j in character.leg(side)]
     np.testing.assert_allclose(ours[:, legs], theirs[:, legs], atol=1e-9)  # the legs are left as they were
+
+
+def test_in_place_on_the_rig_keeps_the_root_over_its_first_spot(tmp_path: Path) -> None:
+    done = run_cli("run", CMU_WALK, "-o", tmp_path, "--no-cache", "--set", 'pipeline.stages=["import", "map", "export"]', "--in-place")
+    assert done.returncode == 0, done.stderr
+    written = tmp_path / CMU_WALK.stem / f"{CMU_WALK.stem}.bvh"
+    motion = reader_for(written)(written, ReadOptions(), lambda _: None)[0]
+    assert motion.skeleton.names[0] == "hip"
+    assert np.ptp(motion.root_translation_m[:, [0, 2]], axis=0).max() < 0.01
+    assert np.ptp(motion.root_translation_m[:, 1]) > 0.01  # the hips still bob
