@@ -83,6 +83,12 @@ def _batch_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                         help="with --executor dask: an existing scheduler (default: start a local cluster of -j workers)")
     _timeout_option(parser)
+    _verbose_option(parser)
+
+
+def _verbose_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="also print every warning and every file written (both are always in OUT/summary.json and each report.json)")
 
 
 def _target_options(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
@@ -132,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the default pipeline on the built-in walk (no input needed)")
     demo.add_argument("-o", "--out", type=Path, required=True, metavar="OUT", help="output folder")
     _timeout_option(demo)
+    _verbose_option(demo)
     _preview_option(demo)
     _common(demo)
     _cache_options(demo)
@@ -330,8 +337,9 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
             _labelled(err, "red", "FAILED", f"{result.input}: {reason}")
             if args.debug and result.traceback:
                 err.print(result.traceback, markup=False)
-        for line in result.warnings:
-            _labelled(err, "yellow", "warning", f"{result.clip}: {line}")
+        if args.verbose:
+            for line in result.warnings:
+                _labelled(err, "yellow", "warning", f"{result.clip}: {line}")
         if log_json is not None:
             log_json.write(json.dumps({"event": "clip", **result.to_json()}) + "\n")
             log_json.flush()
@@ -342,6 +350,8 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
                 if stage.name in stage_tasks:
                     per_stage[stage.name][int(stage.cached)] += 1
                     progress.update(stage_tasks[stage.name], advance=1, note=f"{per_stage[stage.name][1]} cached")
+        if not interactive:  # a log: a line per clip as it finishes (a terminal gets the table at the end)
+            out.print(clip_line(result), markup=False)
         if result.input not in done_inputs:
             done_inputs.add(result.input)
             finished += 1
@@ -364,42 +374,59 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     if getattr(args, "log_json", None):
         with open(args.log_json, "a", encoding="utf-8") as handle:
             handle.write(json.dumps({"event": "summary", **batch.summary()}) + "\n")
-    _print_summary(out, batch, args.out, shard)
+    _print_summary(out, batch, args.out, shard, as_table=interactive, files=args.verbose)
     return batch.exit_status
 
 
-def _print_summary(console: Any, batch: Any, out_dir: Path, shard: tuple[int, int] | None = None) -> None:
+def clip_line(result: Any) -> str:
+    """One line for a finished clip: its name, status, frames, stages, time, headline figures and
+    how many warnings it had."""
+    from .report_html import clip_metrics
+
+    status = "ok" if result.status == "ok" else f"FAILED at {result.stage}"
+    cached = sum(s.cached for s in result.stages)
+    parts = [result.clip, status]
+    if result.motion.get("frames"):
+        parts.append(f"{result.motion['frames']} frames")
+    parts += [f"{len(result.stages)} stages ({cached} cached)", f"{result.seconds:.2f} s"]
+    metrics = clip_metrics(result.to_json())
+    if metrics.get("mpjpe_m") is not None:
+        parts.append(f"MPJPE {100.0 * metrics['mpjpe_m']:.1f} cm")
+    if metrics.get("mpjpe_m") is not None or metrics.get("fall"):
+        parts.append(f"fall {metrics['fall']}" if metrics.get("fall") else "no fall")
+    if metrics.get("mapping_confidence") is not None:
+        parts.append(f"mapped {metrics['mapping_confidence']:.2f}")
+    if result.warnings:
+        parts.append(f"{len(result.warnings)} warning{'s' if len(result.warnings) > 1 else ''}")
+    return "  ".join(parts)
+
+
+def _print_summary(console: Any, batch: Any, out_dir: Path, shard: tuple[int, int] | None = None, *, as_table: bool = True, files: bool = False) -> None:
+    """The batch's end: the files written (``files``), a table of the clips on a terminal
+    (``as_table``; a log has had a line per clip), and a last line saying where the results are."""
     from .batch import summary_name
 
-    columns = ("clip", "status", "frames", "fps", "stages", "seconds")
-    right = {"frames", "fps", "seconds"}
-    rows = []
-    for clip in batch.clips:
-        cached = sum(s.cached for s in clip.stages)
-        stages = f"{len(clip.stages)} ({cached} cached)" if clip.stages else "-"
-        status = "ok" if clip.status == "ok" else f"FAILED at {clip.stage}"
-        frames = str(clip.motion.get("frames", "")) if clip.motion else ""
-        fps = f"{clip.motion['fps']:.6g}" if clip.motion.get("fps") else ""
-        rows.append((clip.clip, status, frames, fps, stages, f"{clip.seconds:.3f}"))
-    if isinstance(console, _PlainConsole):  # a log: aligned plain columns, without loading rich
-        widths = [max([len(column)] + [len(row[i]) for row in rows]) for i, column in enumerate(columns)]
-        for row in [columns, *rows]:
-            cells = [cell.rjust(w) if name in right else cell.ljust(w) for cell, w, name in zip(row, widths, columns)]
-            console.print(" | ".join(cells).rstrip(), markup=False)
-    else:
-        from rich.table import Table
-
-        table = Table(title=None, show_edge=False, pad_edge=False)
-        for column in columns:
-            table.add_column(column, justify="right" if column in right else "left")
-        for row in rows:
-            table.add_row(*row)
-        console.print(table)
     ok = len(batch.clips) - len(batch.failed)
-    if len(batch.clips) <= 10:
+    if files:
         for clip in batch.clips:
             for name in clip.outputs:
                 console.print(f"  {out_dir / clip.clip / name}", markup=False)
+    if as_table:
+        from rich.table import Table
+
+        columns = ("clip", "status", "frames", "fps", "stages", "seconds", "warnings")
+        right = {"frames", "fps", "seconds", "warnings"}
+        table = Table(title=None, show_edge=False, pad_edge=False)
+        for column in columns:
+            table.add_column(column, justify="right" if column in right else "left")
+        for clip in batch.clips:
+            cached = sum(s.cached for s in clip.stages)
+            stages = f"{len(clip.stages)} ({cached} cached)" if clip.stages else "-"
+            status = "ok" if clip.status == "ok" else f"FAILED at {clip.stage}"
+            frames = str(clip.motion.get("frames", "")) if clip.motion else ""
+            fps = f"{clip.motion['fps']:.6g}" if clip.motion.get("fps") else ""
+            table.add_row(clip.clip, status, frames, fps, stages, f"{clip.seconds:.3f}", str(len(clip.warnings)) if clip.warnings else "")
+        console.print(table)
     console.print(f"{ok} of {len(batch.clips)} clips done in {batch.seconds:.2f} s; results in {out_dir}/ ({summary_name(shard)})")
 
 

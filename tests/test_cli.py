@@ -17,10 +17,10 @@ RUN = BVH_DIR / "cmu_cgspeed_09_03_run.bvh"
 
 def test_demo_runs_the_default_pipeline_and_says_where(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    result = run_cli("demo", "-o", out, "--cache-dir", tmp_path / "cache")
+    result = run_cli("demo", "-o", out, "--cache-dir", tmp_path / "cache", "-v")
     assert result.returncode == 0, result.stderr
     exported = out / "walk" / "walk.bvh"
-    assert str(exported) in result.stdout
+    assert str(exported) in result.stdout  # -v lists the files written
     (motion,) = read_bvh(exported)
     assert motion.num_frames == 401 and motion.skeleton.num_joints == 18
     summary = json.loads((out / "summary.json").read_text())
@@ -28,6 +28,29 @@ def test_demo_runs_the_default_pipeline_and_says_where(tmp_path: Path) -> None:
     report = json.loads((out / "walk" / "report.json").read_text())
     assert [s["name"] for s in report["stages"]] == ["import", "map", "track", "export"] and report["motion"]["fps"] == 50.0
     assert report["mapping"]["preset"] == "rig18" and report["tracking"]["fall"] is None
+
+
+def test_a_batchs_log_has_a_line_per_clip_whatever_it_writes(tmp_path: Path) -> None:
+    """A farm's log grows with the clips, not with the files written or the warnings: one line per
+    clip (status, frames, stages, headline figures, warnings counted), the progress, the summary;
+    -v adds every file and every warning."""
+    out = tmp_path / "out"
+    args = ("run", WALK, RUN, "-o", out, "--cache-dir", tmp_path / "cache", "--preview", "--set", "stages.preview.width=64",
+            "--set", "stages.preview.height=64", "--set", "stages.preview.step=2")
+    result = run_cli(*args)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert len(lines) == 2 * 2 + 1, lines  # a clip line and a PROGRESS line per clip, the summary
+    walk = next(line for line in lines if line.startswith("walk  ok"))
+    assert "401 frames" in walk and "5 stages" in walk and "MPJPE" in walk and "no fall" in walk
+    summary = json.loads((out / "summary.json").read_text())
+    written = sum(len(r["outputs"]) for r in summary["results"])
+    assert written > 100  # the preview frames: in summary.json, not in the log
+    warnings = sum(r["metrics"]["warnings"] for r in summary["results"])  # counted there, each in its report.json
+    assert warnings >= 1 and "warning" not in result.stderr
+    assert any(line.endswith(("1 warning", "warnings")) for line in lines)
+    verbose = run_cli(*args, "-v")
+    assert len(verbose.stdout.splitlines()) >= written and verbose.stderr.count("warning ") == warnings
 
 
 def test_run_output_is_plain_when_not_a_terminal(tmp_path: Path) -> None:
@@ -138,7 +161,7 @@ def test_a_closed_output_pipe_ends_inspect_quietly(tmp_path: Path) -> None:
 def test_a_report_that_cannot_be_written_is_a_warning(tmp_path: Path) -> None:
     out = tmp_path / "out"
     (out / "walk" / "report.json").mkdir(parents=True)  # a folder where the report goes
-    result = run_cli("run", WALK, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","export"]')
+    result = run_cli("run", WALK, "-o", out, "--no-cache", "--set", 'pipeline.stages=["import","export"]', "-v")
     assert result.returncode == 0, result.stderr
     assert f"warning walk: report: cannot write {out / 'walk' / 'report.json'}" in result.stderr
     assert json.loads((out / "summary.json").read_text())["succeeded"] == 1  # the summary still has the clip
