@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 SOURCES := pyproject.toml setup.py converters/_bvhscan.c
 
-.PHONY: demo test bench clean
+.PHONY: demo test lint bench clean
 
 # Debian packages: Mesa's EGL for the preview's headless rendering, Chromium and its driver for the
 # tests that open the HTML reports. Installed when missing (as root, or through sudo); on a system
@@ -43,6 +43,20 @@ $(VENV)/.test: $(VENV)/.base Makefile
 	mkdir -p $(VENV)/node && npm install --prefix $(VENV)/node --silent --no-audit --no-fund $(GLTF_VALIDATOR) $(FBX2GLTF)
 	chmod +x $(VENV)/node/node_modules/fbx2gltf/bin/Linux/FBX2glTF
 	@touch $@
+
+# Lint: ruff (the rule set in pyproject.toml) and mypy, strict on pipeline/, on a view of the
+# package as installed (build/typecheck/mocap: symlinks to the top-level folders the package
+# maps; the editable install's import hook is invisible to static checkers).
+$(VENV)/.lint: $(VENV)/.base
+	$(PY) -m pip install --quiet -e ".[lint]"
+	@touch $@
+
+lint: $(VENV)/.lint
+	$(PY) -m ruff check .
+	mkdir -p build/typecheck/mocap
+	for d in pipeline converters stages configs; do ln -sfn ../../../$$d build/typecheck/mocap/$$d; done
+	cd build/typecheck && ../../$(PY) -m mypy --config-file ../../pyproject.toml --strict -p mocap.pipeline
+	cd build/typecheck && ../../$(PY) -m mypy --config-file ../../pyproject.toml -p mocap.converters -p mocap.stages
 
 $(VENV)/.bench: $(VENV)/.render
 	$(PY) -m pip install --quiet -e ".[bench]"

@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 import gc
 import time
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 
 import bvhio
 import pybvh
@@ -57,8 +57,8 @@ def main() -> int:
     target_ratio = None
     for path in files:
         frames = bvh.read_bvh(path)[0].num_frames  # warm the file cache and check it reads
-        ours, theirs = interleaved(args.rounds, [lambda: bvh.read_bvh(path), lambda: pybvh.read_bvh_file(path)])
-        (other,) = interleaved(3, [lambda: bvhio.readAsBvh(str(path))])
+        ours, theirs = interleaved(args.rounds, [lambda p=path: bvh.read_bvh(p), lambda p=path: pybvh.read_bvh_file(p)])
+        (other,) = interleaved(3, [lambda p=path: bvhio.readAsBvh(str(p))])
         assert isinstance(ours, float)
         cells = [f"{t * 1e3:9.2f}" if isinstance(t, float) else f"{t[:9]:>9s}" for t in (ours, theirs, other)]
         ratios = [f"{t / ours:8.2f}x" if isinstance(t, float) else f"{'-':>9s}" for t in (theirs, other)]

@@ -93,7 +93,7 @@ def add_mesh(
         element.add("Name", "")
         element.add("MappingInformationType", "ByPolygon")
         element.add("ReferenceInformationType", "IndexToDirect")
-        element.add("Materials", mesh.face_materials.astype("<i4"))
+        element.add("Materials", mesh.polygon_materials().astype("<i4"))
         layer_elements.append("LayerElementMaterial")
     layer = geometry.add("Layer", 0)
     layer.add("Version", 100)
@@ -133,14 +133,15 @@ def add_mesh(
     connections.add("C", "OO", skin_id, geometry_id)
     identity = _fbx_matrix(np.eye(4))
     bind_file = {name: matrix_to_file(m) for name, m in joint_bind.items()}
+    weight_joint, weight_vertex, weight_value = mesh.influences()
     for j, name in enumerate(mesh.skin_joints):
-        mine = mesh.weight_joint == j
+        mine = weight_joint == j
         cluster_id = Int64(next(ids))
         cluster = objects.add("Deformer", cluster_id, f"{name}\x00\x01SubDeformer", "Cluster", scope=True)
         cluster.add("Version", 100)
         cluster.add("UserData", "", "")
-        cluster.add("Indexes", mesh.weight_vertex[mine].astype("<i4"))
-        cluster.add("Weights", mesh.weight_value[mine].astype("<f8"))
+        cluster.add("Indexes", weight_vertex[mine].astype("<i4"))
+        cluster.add("Weights", weight_value[mine].astype("<f8"))
         cluster.add("Transform", _fbx_matrix(np.linalg.inv(bind_file[name])))  # mesh to bone at bind time
         cluster.add("TransformLink", _fbx_matrix(bind_file[name]))
         connections.add("C", "OO", cluster_id, skin_id)

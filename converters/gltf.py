@@ -19,6 +19,7 @@ glTF file's own folder; nothing else a file points at is opened.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -229,16 +230,16 @@ def _read(doc: Doc, options: ReadOptions, warn: Warn) -> list[Motion]:
             fps = rate
         frames = _frames(anim, begin, end, fps)
         times = begin + np.arange(frames) / fps
-        trs = {}
+        trs: dict[int, dict[str, Any]] = {}
         for n in chain:
             if nodes[n].has("matrix"):
                 continue
             local = _local_matrix(nodes[n])
-            node = nodes[n]
+            entry = nodes[n]
             trs[n] = {
                 "translation": np.tile(local[:3, 3], (frames, 1)),
-                "rotation": np.tile(node["rotation"].numbers(4) if node.has("rotation") else [0.0, 0.0, 0.0, 1.0], (frames, 1)),
-                "scale": np.tile(node["scale"].numbers(3) if node.has("scale") else [1.0, 1.0, 1.0], (frames, 1)),
+                "rotation": np.tile(entry["rotation"].numbers(4) if entry.has("rotation") else [0.0, 0.0, 0.0, 1.0], (frames, 1)),
+                "scale": np.tile(entry["scale"].numbers(3) if entry.has("scale") else [1.0, 1.0, 1.0], (frames, 1)),
             }
         for node, prop, keys, values, mode in channels:
             trs[node][prop] = _sample(times, keys, values, mode, prop == "rotation")

@@ -27,7 +27,7 @@ MAX_ITEMS = 100_000_000
 
 _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-_NORMALISE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+_NORMALISE: dict[Any, float] = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
 _MAX_BYTES = 2**53  # offsets and lengths past this are no file's
 _GLB_HEADER = 12
 _CHUNK_HEADER = 8
@@ -171,7 +171,8 @@ class Doc:
             raise InputError(path, f"GLB header: length {length} bytes, but the file has {len(data)}")
         if length < _GLB_HEADER + _CHUNK_HEADER:
             raise InputError(path, f"GLB header: length {length} bytes, too short for a chunk")
-        offset, chunks = _GLB_HEADER, {}
+        offset = _GLB_HEADER
+        chunks: dict[bytes, Any] = {}
         while offset + _CHUNK_HEADER <= length:
             size, kind = struct.unpack_from("<I4s", data, offset)
             name = kind.rstrip(b"\x00").decode("ascii") if kind.rstrip(b"\x00").isalnum() else f"0x{kind.hex()}"
@@ -264,7 +265,7 @@ class Doc:
             end = offset + stride * (count - 1) + item if count else offset
             if end > len(data):
                 raise acc.error(f"{count} items from byte {offset} run past the end of its {len(data)}-byte buffer view")
-            raw = np.ndarray((count, width), dtype=kind, buffer=data, offset=offset, strides=(stride, np.dtype(kind).itemsize))
+            raw: np.ndarray[Any, Any] = np.ndarray((count, width), dtype=kind, buffer=data, offset=offset, strides=(stride, np.dtype(kind).itemsize))
             values = raw.astype(np.float64)
             normalized = acc.get("normalized")
             if normalized is not None and normalized.raw is True and kind in _NORMALISE:

@@ -11,6 +11,8 @@ value is read through :mod:`.gltf_json`, so a malformed one is refused with its 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mocap.pipeline.mesh import SkinnedMesh
@@ -61,7 +63,13 @@ def skinned_mesh(doc: Doc, joint_names: dict[int, str]) -> SkinnedMesh | None:
         inverse_bind = np.tile(np.eye(4), (len(skin_nodes), 1, 1))
     mesh_ref = found["mesh"]
     mesh = doc.entry("meshes", mesh_ref.index("meshes"))
-    positions, normals, uvs, joints, weights, corners, face_material = [], [], [], [], [], [], []
+    positions: list[Any] = []
+    normals: list[Any] = []
+    uvs: list[Any] = []
+    joints: list[Any] = []
+    weights: list[Any] = []
+    corners: list[Any] = []
+    face_material: list[Any] = []
     materials: list[int] = []
     has_normals = has_uvs = True
     primitives = mesh.get("primitives")

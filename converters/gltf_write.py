@@ -101,7 +101,8 @@ def _vertices(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | N
             triangles.append((start, start + k, start + k + 1))
             owners.append(face)
     tri = corner_to_vertex[np.array(triangles, dtype=np.int64)]
-    face_material = mesh.face_materials[np.array(owners)] if len(mesh.face_materials) else np.zeros(len(tri), dtype=int)
+    materials = mesh.polygon_materials()
+    face_material = materials[np.array(owners)] if len(materials) else np.zeros(len(tri), dtype=int)
     return source, positions, normals, uvs, tri, face_material
 
 

@@ -28,6 +28,7 @@ from .bundle import Bundle
 from .errors import MocapError
 from .mesh import SkinnedMesh
 from .motion import Motion, SourceInfo
+from .rotations import AnyArray
 from .skeleton import Skeleton
 
 __all__ = ["Clips", "FileSet", "Report", "Trace", "register_artifact", "encode_artifacts", "decode_artifacts", "artifact_kind"]
@@ -81,7 +82,7 @@ class Trace:
     """
 
     dt_s: float
-    series: Mapping[str, np.ndarray]
+    series: Mapping[str, AnyArray]
     columns: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -120,8 +121,8 @@ class Report:
         object.__setattr__(self, "data", MappingProxyType(dict(self.data)))
 
 
-_Encoder = Callable[[Any, str, dict[str, Any], dict[str, np.ndarray], dict[str, bytes]], None]
-_Decoder = Callable[[str, Mapping[str, Any], Mapping[str, np.ndarray], Mapping[str, bytes]], Any]
+_Encoder = Callable[[Any, str, dict[str, Any], dict[str, AnyArray], dict[str, bytes]], None]
+_Decoder = Callable[[str, Mapping[str, Any], Mapping[str, AnyArray], Mapping[str, bytes]], Any]
 _KINDS: dict[str, tuple[type, _Encoder, _Decoder]] = {}
 
 
@@ -148,7 +149,7 @@ def artifact_kind(value: object) -> str:
 def encode_artifacts(values: Mapping[str, Any], meta: Mapping[str, Any] | None = None) -> Bundle:
     """One bundle holding named artifacts (and extra JSON ``meta``)."""
     index: dict[str, Any] = {}
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, AnyArray] = {}
     files: dict[str, bytes] = {}
     for name, value in values.items():
         kind = artifact_kind(value)
@@ -172,7 +173,7 @@ def decode_artifacts(bundle: Bundle) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------ built-ins
 
 
-def _encode_motion(motion: Motion, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+def _encode_motion(motion: Motion, prefix: str, meta: dict[str, Any], arrays: dict[str, AnyArray], files: dict[str, bytes]) -> None:
     skel = motion.skeleton
     meta.update(
         name=motion.name,
@@ -208,7 +209,7 @@ def _encode_motion(motion: Motion, prefix: str, meta: dict[str, Any], arrays: di
                 arrays[prefix + "mesh_" + key] = np.asarray(value)
 
 
-def _decode_motion(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Motion:
+def _decode_motion(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, AnyArray], files: Mapping[str, bytes]) -> Motion:
     skeleton = Skeleton(
         names=tuple(meta["joints"]),
         parents=tuple(meta["parents"]),
@@ -232,8 +233,8 @@ def _decode_motion(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np
 _MESH_ARRAYS = ("positions_m", "face_sizes", "corner_vertices", "normals", "uvs", "face_materials", "bind_world", "weight_joint", "weight_vertex", "weight_value")
 
 
-def _decode_mesh(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> SkinnedMesh:
-    values = {key: arrays.get(prefix + "mesh_" + key) for key in _MESH_ARRAYS}
+def _decode_mesh(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, AnyArray], files: Mapping[str, bytes]) -> SkinnedMesh:
+    values: dict[str, Any] = {key: arrays.get(prefix + "mesh_" + key) for key in _MESH_ARRAYS}
     types = tuple(meta.get("image_types", ()))
     return SkinnedMesh(
         name=str(meta["name"]),
@@ -246,7 +247,7 @@ def _decode_mesh(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.n
     )
 
 
-def _encode_clips(clips: Clips, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+def _encode_clips(clips: Clips, prefix: str, meta: dict[str, Any], arrays: dict[str, AnyArray], files: dict[str, bytes]) -> None:
     meta["clips"] = []
     for i, motion in enumerate(clips.motions):
         item: dict[str, Any] = {}
@@ -254,35 +255,35 @@ def _encode_clips(clips: Clips, prefix: str, meta: dict[str, Any], arrays: dict[
         meta["clips"].append(item)
 
 
-def _decode_clips(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Clips:
+def _decode_clips(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, AnyArray], files: Mapping[str, bytes]) -> Clips:
     return Clips(tuple(_decode_motion(f"{prefix}{i}/", m, arrays, files) for i, m in enumerate(meta["clips"])))
 
 
-def _encode_files(fileset: FileSet, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+def _encode_files(fileset: FileSet, prefix: str, meta: dict[str, Any], arrays: dict[str, AnyArray], files: dict[str, bytes]) -> None:
     meta["names"] = sorted(fileset.files)
     for name, data in fileset.files.items():
         files[prefix + name] = data
 
 
-def _decode_files(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> FileSet:
+def _decode_files(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, AnyArray], files: Mapping[str, bytes]) -> FileSet:
     return FileSet({name: files[prefix + name] for name in meta["names"]})
 
 
-def _encode_trace(trace: Trace, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+def _encode_trace(trace: Trace, prefix: str, meta: dict[str, Any], arrays: dict[str, AnyArray], files: dict[str, bytes]) -> None:
     meta.update(dt_s=trace.dt_s, names=sorted(trace.series), columns={k: list(v) for k, v in trace.columns.items()})
     for name, value in trace.series.items():
         arrays[prefix + name] = value
 
 
-def _decode_trace(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Trace:
+def _decode_trace(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, AnyArray], files: Mapping[str, bytes]) -> Trace:
     return Trace(dt_s=float(meta["dt_s"]), series={n: arrays[prefix + n] for n in meta["names"]}, columns={k: tuple(v) for k, v in meta["columns"].items()})
 
 
-def _encode_report(report: Report, prefix: str, meta: dict[str, Any], arrays: dict[str, np.ndarray], files: dict[str, bytes]) -> None:
+def _encode_report(report: Report, prefix: str, meta: dict[str, Any], arrays: dict[str, AnyArray], files: dict[str, bytes]) -> None:
     meta["data"] = dict(report.data)
 
 
-def _decode_report(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray], files: Mapping[str, bytes]) -> Report:
+def _decode_report(prefix: str, meta: Mapping[str, Any], arrays: Mapping[str, AnyArray], files: Mapping[str, bytes]) -> Report:
     return Report(meta["data"])
 
 

@@ -43,7 +43,7 @@ def asset_digest(asset: Asset, *, setting: str = "") -> str:
     when it cannot be read."""
     where = f"{setting}: " if setting else ""
     try:
-        path = os.fspath(asset)  # type: ignore[call-overload]
+        path = os.fspath(asset)  # type: ignore[arg-type]  # a Traversable may be a path or not
     except TypeError:  # a resource inside a zip or another loader: read it every time
         return hashlib.sha256(asset.read_bytes()).hexdigest()
     try:

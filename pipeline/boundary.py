@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -154,7 +155,7 @@ def change_basis(
     *,
     positions: Sequence[FloatArray | None] = (),
     rotations: Sequence[FloatArray | None] = (),
-) -> tuple[list[FloatArray | None], list[FloatArray | None]]:
+) -> tuple[list[Any], list[Any]]:
     """Express positions ``(..., 3)`` and rotations ``(..., 4)`` in a frame turned by ``basis``.
 
     Positions become ``basis * p``; rotations become ``basis * q * conj(basis)``, so that forward

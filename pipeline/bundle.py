@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .errors import MocapError
+from .rotations import AnyArray
 
 __all__ = ["Bundle", "DamagedBundle", "write_bundle", "read_bundle", "read_bundle_meta", "atomic_write_bytes"]
 
@@ -58,7 +59,7 @@ class Bundle:
 
     kind: str
     meta: Mapping[str, Any] = field(default_factory=dict)
-    arrays: Mapping[str, np.ndarray] = field(default_factory=dict)
+    arrays: Mapping[str, AnyArray] = field(default_factory=dict)
     files: Mapping[str, bytes] = field(default_factory=dict)
 
 
@@ -94,7 +95,7 @@ def atomic_write_bytes(path: Path, data: bytes, *, durable: bool = True, skip_id
     return True
 
 
-def _npy_bytes(array: np.ndarray) -> bytes:
+def _npy_bytes(array: AnyArray) -> bytes:
     buffer = io.BytesIO()
     np.lib.format.write_array(buffer, np.ascontiguousarray(array), allow_pickle=False)
     return buffer.getvalue()
@@ -197,7 +198,7 @@ def read_bundle(path: Path, *, with_files: bool = True) -> Bundle:
     path = Path(path)
     with _open(path) as archive:
         index = _index(archive, path)
-        arrays: dict[str, np.ndarray] = {}
+        arrays: dict[str, AnyArray] = {}
         files: dict[str, bytes] = {}
         try:
             for name, info in index["arrays"].items():

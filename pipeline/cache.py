@@ -94,8 +94,9 @@ class Cache:
         stat = path.stat()
         if self.root is None:
             return file_digest(path)
-        ident = [str(path.resolve()), stat.st_size, stat.st_mtime_ns, stat.st_ino]
-        record = self.root / "digests" / f"{hashlib.sha256(ident[0].encode()).hexdigest()}.json"
+        resolved = str(path.resolve())
+        ident = [resolved, stat.st_size, stat.st_mtime_ns, stat.st_ino]
+        record = self.root / "digests" / f"{hashlib.sha256(resolved.encode()).hexdigest()}.json"
         try:
             saved = json.loads(record.read_bytes())
             if saved["ident"] == ident:

@@ -503,8 +503,8 @@ def _cmd_stage(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         for name, data in files.files.items():
             atomic_write_bytes(args.out / name, data)
-        names = sorted(files.files)
-        listed = ", ".join(names) if len(names) <= 8 else f"{len(names)} files ({', '.join(n for n in names if '/' not in n)}, ...)"
+        written = sorted(files.files)
+        listed = ", ".join(written) if len(written) <= 8 else f"{len(written)} files ({', '.join(n for n in written if '/' not in n)}, ...)"
         print(f"{args.name}: wrote {listed} to {args.out}/")
         return 0
     write_bundle(encode_artifacts(state), args.out)
@@ -638,7 +638,7 @@ def _cmd_cache(args: argparse.Namespace) -> int:
 def _cmd_plugins(args: argparse.Namespace) -> int:
     from .registry import formats, stages
 
-    listing = {
+    listing: dict[str, Any] = {
         "stages": {n: {"version": c.version, "consumes": list(c.consumes), "produces": list(c.produces), "module": c.__module__}
                    for n, c in stages().items()},
         "formats": {n: {"extensions": list(f.extensions), "read": f.read is not None, "write": f.write is not None,

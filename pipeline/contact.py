@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .rotations import BoolArray, FloatArray
+
 __all__ = ["PLANTED_SPEED_M_S", "PLANTED_HEIGHT_M", "planted", "horizontal_speed", "percentile"]
 
 #: A planted ankle moves horizontally slower than this (m/s).
@@ -27,7 +29,7 @@ PLANTED_SPEED_M_S = 0.15
 PLANTED_HEIGHT_M = 0.04
 
 
-def horizontal_speed(points: np.ndarray, frame_time_s: float, *, up_axis: int = 1) -> np.ndarray:
+def horizontal_speed(points: FloatArray, frame_time_s: float, *, up_axis: int = 1) -> FloatArray:
     """Horizontal speed ``(F,)`` (m/s) of points ``(F, 3)``; the first frame takes the second's."""
     flat = [k for k in range(3) if k != up_axis]
     out = np.zeros(len(points))
@@ -38,7 +40,7 @@ def horizontal_speed(points: np.ndarray, frame_time_s: float, *, up_axis: int = 
     return out
 
 
-def percentile(values: np.ndarray, q: float) -> float:
+def percentile(values: FloatArray, q: float) -> float:
     """``np.percentile(values, q)`` (linear interpolation) of values ``(F,)``, by partial sorting."""
     n = len(values)
     at = q / 100.0 * (n - 1)
@@ -50,7 +52,7 @@ def percentile(values: np.ndarray, q: float) -> float:
     return b - diff * (1.0 - t) if t >= 0.5 else a + diff * t
 
 
-def planted(ankle: np.ndarray, frame_time_s: float, *, up_axis: int = 1) -> np.ndarray:
+def planted(ankle: FloatArray, frame_time_s: float, *, up_axis: int = 1) -> BoolArray:
     """Frames ``(F,)`` on which a foot whose ankle is at ``ankle`` ``(F, 3)`` is planted."""
     if len(ankle) == 0:
         return np.zeros(0, dtype=bool)

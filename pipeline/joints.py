@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import rotations as rot
-from .rotations import FloatArray
+from .rotations import FloatArray, IntArray
 
 __all__ = ["split_angles", "compose_angles"]
 
@@ -28,7 +28,7 @@ def _letter(axis: FloatArray) -> tuple[str, float]:
 
 
 def split_angles(
-    local_quat_wxyz: FloatArray, dof_bone: np.ndarray, dof_axes: FloatArray, *, limits: tuple[FloatArray, FloatArray] | None = None
+    local_quat_wxyz: FloatArray, dof_bone: IntArray, dof_axes: FloatArray, *, limits: tuple[FloatArray, FloatArray] | None = None
 ) -> FloatArray:
     """DOF angles ``(F, D)`` (radians) of local rotations ``(F, B, 4)``.
 
@@ -60,7 +60,8 @@ def split_angles(
 
 
 def _wrap(angles: FloatArray) -> FloatArray:
-    return np.angle(np.exp(1j * angles))
+    out: FloatArray = np.angle(np.exp(1j * angles))
+    return out
 
 
 def _nearest_solution(angles: FloatArray, signs: tuple[float, ...], lower: FloatArray, upper: FloatArray) -> FloatArray:
@@ -75,12 +76,13 @@ def _nearest_solution(angles: FloatArray, signs: tuple[float, ...], lower: Float
     high[:count] = np.maximum(np.asarray(signs) * lower, np.asarray(signs) * upper)
 
     def outside(a: FloatArray) -> FloatArray:
-        return np.sum(np.maximum(a - high, 0.0) + np.maximum(low - a, 0.0), axis=-1)
+        out: FloatArray = np.sum(np.maximum(a - high, 0.0) + np.maximum(low - a, 0.0), axis=-1)
+        return out
 
     return np.where((outside(second) < outside(first))[:, None], second, first)
 
 
-def compose_angles(angles: FloatArray, dof_bone: np.ndarray, dof_axes: FloatArray, num_bones: int) -> FloatArray:
+def compose_angles(angles: FloatArray, dof_bone: IntArray, dof_axes: FloatArray, num_bones: int) -> FloatArray:
     """Local rotations ``(F, B, 4)`` from DOF angles ``(F, D)``; bones without DOFs stay identity."""
     local = rot.identity((angles.shape[0], num_bones))
     for d in range(len(dof_bone)):

@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .rotations import AnyArray
+
 __all__ = [
     "dot", "cross", "add", "sub", "scale", "norm", "unit", "angle",
     "qmul", "qconj", "qrot", "qnormalize", "q_from_axis_angle", "q_to_m", "m_to_q",
@@ -260,7 +262,7 @@ def _outside(a, low, high):  # type: ignore[no-untyped-def]
     return total
 
 
-def joint_spec(axes: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def joint_spec(axes: AnyArray, lower: AnyArray, upper: AnyArray) -> tuple[AnyArray, AnyArray, AnyArray, AnyArray]:
     """A joint's Euler order, signs and limits in Euler terms, for :func:`joint_angles`, from its
     DOF ``axes`` ``(K, 3)`` (signed coordinate axes, outermost first) and ``lower``/``upper``
     limits ``(K,)``: letters ``(3,)`` (0 X, 1 Y, 2 Z), signs ``(3,)``, low and high ``(3,)`` (a

@@ -73,7 +73,7 @@ def bind_matrices(skeleton: Skeleton, mesh: SkinnedMesh) -> FloatArray:
     """World matrices ``(J, 4, 4)`` of every joint at bind time: the mesh's bind pose for the joints
     its skin binds, the rest pose for the others."""
     out = transforms(*rest_pose(skeleton))
-    for name, matrix in zip(mesh.skin_joints, mesh.bind_world):
+    for name, matrix in zip(mesh.skin_joints, mesh.bind_matrices()):
         out[skeleton.index(name)] = matrix
     return out
 

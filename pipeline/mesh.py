@@ -14,17 +14,19 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .errors import MotionError
-from .rotations import FloatArray
+from .rotations import FloatArray, IntArray
 from .skeleton import frozen_array
 
 __all__ = ["SkinnedMesh"]
 
 
-def _frozen_int(value: object, shape: tuple[int | None, ...], what: str) -> np.ndarray:
+def _frozen_int(value: object, shape: tuple[int | None, ...], what: str) -> IntArray:
     array = np.array(value, dtype=np.int64)
     if array.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, array.shape)):
         raise MotionError(f"{what}: expected shape {shape}, got {array.shape}")
@@ -60,16 +62,16 @@ class SkinnedMesh:
 
     name: str
     positions_m: FloatArray
-    face_sizes: np.ndarray
-    corner_vertices: np.ndarray
+    face_sizes: IntArray
+    corner_vertices: IntArray
     normals: FloatArray | None = None
     uvs: FloatArray | None = None
     materials: tuple[str, ...] = ()
-    face_materials: np.ndarray | None = None
+    face_materials: IntArray | None = None
     skin_joints: tuple[str, ...] = ()
     bind_world: FloatArray | None = None
-    weight_joint: np.ndarray | None = None
-    weight_vertex: np.ndarray | None = None
+    weight_joint: IntArray | None = None
+    weight_vertex: IntArray | None = None
     weight_value: FloatArray | None = None
     images: tuple[bytes, ...] = ()
     image_types: tuple[str, ...] = ()
@@ -117,23 +119,36 @@ class SkinnedMesh:
         object.__setattr__(self, "image_types", types)
         object.__setattr__(self, "material_images", material_images)
 
+    def influences(self) -> tuple[IntArray, IntArray, FloatArray]:
+        """The skin's influences ``(N,)`` each: joint (into ``skin_joints``), vertex, weight."""
+        return cast(IntArray, self.weight_joint), cast(IntArray, self.weight_vertex), cast(FloatArray, self.weight_value)
+
+    def polygon_materials(self) -> IntArray:
+        """``(P,)`` each polygon's index into ``materials`` (empty when there are none)."""
+        return cast(IntArray, self.face_materials)
+
+    def bind_matrices(self) -> FloatArray:
+        """``(K, 4, 4)`` the bound joints' world matrices at bind time."""
+        return cast(FloatArray, self.bind_world)
+
     @property
     def num_vertices(self) -> int:
         return int(self.positions_m.shape[0])
 
-    def scaled(self, factor: float) -> "SkinnedMesh":
+    def scaled(self, factor: float) -> SkinnedMesh:
         """The mesh with every length multiplied by ``factor`` (a unit correction)."""
         bind = np.array(self.bind_world)
         bind[:, :3, 3] *= factor
         return dataclasses.replace(self, positions_m=self.positions_m * factor, bind_world=bind)
 
-    def top_influences(self, joint_index: np.ndarray, count: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    def top_influences(self, joint_index: IntArray, count: int = 4) -> tuple[IntArray, NDArray[np.float32]]:
         """Each vertex's ``count`` largest influences: joint numbers ``(V, count)`` (``skin_joints[k]``
         is ``joint_index[k]``) and weights ``(V, count)`` float32 summing to one. A vertex bound to
         nothing follows joint 0 (the root)."""
-        order = np.lexsort((-self.weight_value, self.weight_vertex))
-        vertex, weight = self.weight_vertex[order], self.weight_value[order]
-        joint = np.asarray(joint_index)[self.weight_joint[order]]
+        weight_joint, weight_vertex, weight_value = self.influences()
+        order = np.lexsort((-weight_value, weight_vertex))
+        vertex, weight = weight_vertex[order], weight_value[order]
+        joint = np.asarray(joint_index)[weight_joint[order]]
         starts = np.flatnonzero(np.r_[True, vertex[1:] != vertex[:-1]]) if len(vertex) else np.zeros(0, dtype=np.int64)
         rank = np.arange(len(vertex)) - np.repeat(starts, np.diff(np.r_[starts, len(vertex)]))
         keep = (rank < count) & (weight > 0)
@@ -149,12 +164,13 @@ class SkinnedMesh:
     def deformed(self, joint_world: FloatArray, joint_names: tuple[str, ...]) -> FloatArray:
         """Vertex positions ``(F, V, 3)`` under joint world matrices ``(F, J, 4, 4)`` (linear blend)."""
         index = [joint_names.index(n) for n in self.skin_joints]
-        skinning = joint_world[:, index] @ np.linalg.inv(self.bind_world)[None]  # (F, K, 4, 4)
+        weight_joint, weight_vertex, weight_value = self.influences()
+        skinning = joint_world[:, index] @ np.linalg.inv(self.bind_matrices())[None]  # (F, K, 4, 4)
         rest = np.concatenate((self.positions_m, np.ones((self.num_vertices, 1))), axis=1)
-        moved = np.einsum("fnab,nb->fna", skinning[:, self.weight_joint], rest[self.weight_vertex])[..., :3]
+        moved = np.einsum("fnab,nb->fna", skinning[:, weight_joint], rest[weight_vertex])[..., :3]
         out = np.zeros((joint_world.shape[0], self.num_vertices, 3))
-        np.add.at(out, (slice(None), self.weight_vertex), moved * self.weight_value[None, :, None])
-        total = np.bincount(self.weight_vertex, weights=self.weight_value, minlength=self.num_vertices)
+        np.add.at(out, (slice(None), weight_vertex), moved * weight_value[None, :, None])  # type: ignore[arg-type]  # numpy's stubs take no tuple index
+        total = np.bincount(weight_vertex, weights=weight_value, minlength=self.num_vertices)
         unbound = total <= 0
         out[:, unbound] = self.positions_m[unbound]
         out[:, ~unbound] /= total[~unbound][None, :, None]

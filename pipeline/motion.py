@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +82,7 @@ class SourceInfo:
         object.__setattr__(self, "channels", tuple(tuple(c) for c in self.channels))
         object.__setattr__(self, "extras", MappingProxyType(dict(self.extras)))
 
-    def on_new_skeleton(self, **extras: Any) -> "SourceInfo":
+    def on_new_skeleton(self, **extras: Any) -> SourceInfo:
         """The same origin (file, format, units, up axis) for a motion on another skeleton: the
         per-joint channel layout is dropped, ``extras`` are added to the existing ones."""
         return dataclasses.replace(self, rotation_orders=(), channels=(), extras={**dict(self.extras), **extras})
@@ -99,7 +100,7 @@ class SourceInfo:
         }
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> "SourceInfo":
+    def from_json(cls, data: Mapping[str, Any]) -> SourceInfo:
         return cls(
             path=str(data.get("path", "")),
             format=str(data.get("format", "")),
@@ -189,7 +190,7 @@ class Motion:
                 f"motion {self.name!r}: joint {names[j]!r} frame {f}: {what} is not finite or over {MAX_EXTENT_M:g} m {array[f, j].tolist()}"
             )
 
-    def frames(self, start: int = 0, stop: int | None = None) -> "Motion":
+    def frames(self, start: int = 0, stop: int | None = None) -> Motion:
         """The clip cut to frames ``start..stop-1`` (Python slice rules)."""
         cut = slice(start, stop)
         return dataclasses.replace(
@@ -226,6 +227,6 @@ class Motion:
         out[:, 0] = self.root_translation_m
         return out
 
-    def replace(self, **changes: Any) -> "Motion":
+    def replace(self, **changes: Any) -> Motion:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)

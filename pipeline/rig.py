@@ -251,7 +251,7 @@ def load_rig(preset: str | Path = "paper18") -> Rig:
     return _load_rig(preset) if Path(preset).suffix == ".toml" else _load_preset(str(preset))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load_preset(name: str) -> Rig:
     return _load_rig(name)
 

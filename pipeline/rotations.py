@@ -15,10 +15,18 @@ Other libraries (glTF, scipy) store (x, y, z, w); convert only at the boundary w
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+#: Integer arrays (indices, counts).
+IntArray = NDArray[np.int64]
+#: An array of any element type (a bundle's arrays, a reader's raw values).
+AnyArray = NDArray[Any]
+#: Per-element flags (the frames a foot is planted).
+BoolArray = NDArray[np.bool_]
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
@@ -73,7 +81,8 @@ def rotate(q: FloatArray, v: FloatArray) -> FloatArray:
 
 def normalize(q: FloatArray) -> FloatArray:
     """Scale quaternions to unit length."""
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    out: FloatArray = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return out
 
 
 def from_axis_angle(axis: FloatArray, angle_rad: FloatArray) -> FloatArray:
@@ -209,7 +218,8 @@ def _shepperd(m00: FloatArray, m01: FloatArray, m02: FloatArray, m10: FloatArray
 def angle_between(a: FloatArray, b: FloatArray) -> FloatArray:
     """Rotation angle in radians of ``conj(a) * b``, in [0, pi]; sign-independent."""
     d = np.abs(np.sum(a * b, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    out: FloatArray = 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    return out
 
 
 def wxyz_to_xyzw(q: FloatArray) -> FloatArray:

@@ -9,6 +9,7 @@ them. The first stage (``import``) yields one or more clips; each clip then runs
 from __future__ import annotations
 
 import errno
+import functools
 import hashlib
 import json
 import time
@@ -228,7 +229,10 @@ def _run_stage(
                 entry.update(compute() if bundle is None else decode_artifacts(bundle))  # gone since: recompute
             return entry
 
-        outputs = {name: _Lazy(_sub_key(key, name), loader=lambda n=name: load_all()[n]) for name in meta.get("artifacts", {})}
+        def loader(name: str) -> Callable[[], Any]:
+            return lambda: load_all()[name]
+
+        outputs = {name: _Lazy(_sub_key(key, name), loader=loader(name)) for name in meta.get("artifacts", {})}
         return _Outcome(StageRecord(stage.name, stage.version, key, True, time.perf_counter() - started), outputs, meta)
 
     warnings: list[str] = []
@@ -292,6 +296,11 @@ def run_input(
     """Run the pipeline on one input file; writes OUT/<clip>/ and returns one result per clip.
     ``events`` hears what happens as it happens (see :data:`Events`)."""
     return _run_input_stages(path, settings, cache, out_root, label, debug, progress, cached_only=False, events=events)
+
+
+def _clip_motion(clips: _Lazy, index: int) -> Any:
+    """The ``index``-th motion of an import stage's clips."""
+    return clips.get().motions[index]
 
 
 def prepare_stages(settings: Settings) -> None:
@@ -370,7 +379,7 @@ def _run_input_stages(
             events({"kind": "clip", "clip": out_name})
         result = ClipResult(clip=out_name, input=str(path), take=str(entry["name"]), stages=list(head.stages),
                             warnings=list(head.warnings), motion=_summary_from_meta(entry))
-        available = {"source": _Lazy(_sub_key(clips.key, f"{index}/{entry['name']}"), loader=lambda i=index: clips.get().motions[i])}
+        available = {"source": _Lazy(_sub_key(clips.key, f"{index}/{entry['name']}"), loader=functools.partial(_clip_motion, clips, index))}
         output_state: dict[str, Any] | None = None
         timeline: bytes | None = None
         try:

@@ -158,7 +158,7 @@ class Skeleton:
         """Indices into the end-site arrays of the end sites carried by ``joint``."""
         return tuple(i for i, p in enumerate(self.end_site_parents) if p == joint)
 
-    def same_layout(self, other: "Skeleton") -> bool:
+    def same_layout(self, other: Skeleton) -> bool:
         """True when ``other`` has the same names and parents."""
         return self.names == other.names and self.parents == other.parents
 

@@ -103,14 +103,14 @@ class Stage(ABC):
         Default: none."""
         return {}
 
-    def prepare(self, config: Any) -> None:
+    def prepare(self, config: Any) -> None:  # noqa: B027 (an optional hook: most stages share nothing)
         """Load what every clip of a batch shares (export's target character), once per process,
         before its clips run: each clip runs in a forked child (:mod:`~mocap.pipeline.isolation`),
         which inherits what the process holds. A stage keeps it in a per-process memo that ``run``
         reads too, so ``run`` works without it. Raise a :class:`~mocap.pipeline.errors.ConfigError`
         when the shared thing is unusable: no clip could succeed. Default: nothing."""
 
-    def fingerprint(self, config: Any, context: "StageContext") -> Mapping[str, str]:
+    def fingerprint(self, config: Any, context: StageContext) -> Mapping[str, str]:
         """Extra facts that change this stage's output and so belong in its cache key (default none).
 
         The import stage gives its reader's name and version; export its writers' and the clip name.

@@ -10,7 +10,7 @@ import numpy as np
 from mocap.converters.bvh import read_bvh
 from mocap.pipeline import world_positions
 
-from .conftest import BVH_DIR, DATA, WALK, run_cli
+from .conftest import BVH_DIR, WALK, run_cli
 
 RUN = BVH_DIR / "cmu_cgspeed_09_03_run.bvh"
 

@@ -100,9 +100,9 @@ def detect_mapping(skeleton: Skeleton, config: MapConfig = MapConfig(), *, point
         return map_by_topology(skeleton, standing, points), {}
     if config.preset != "auto":
         return resolve(load_preset(config.preset), skeleton), {}
-    preset, _, table = best_preset(skeleton)
-    if preset is not None:
-        return resolve(preset, skeleton), table
+    best, _, table = best_preset(skeleton)
+    if best is not None:
+        return resolve(best, skeleton), table
     try:
         return map_by_topology(skeleton, standing, points), table
     except NotHumanoid as exc:

@@ -48,8 +48,8 @@ def to_source(rig_motion: Motion, source: Motion, mapping: Mapping, rig: Rig, *,
     names = [b.name for b in rig.bones]
     mirrored = retarget(source, mapping, rig, scale_to_source=scale_to_source, reference=reference)
     rig_world = forward_kinematics(rig_motion)[1]
-    reference = forward_kinematics(mirrored.motion)[1]
-    change = rot.multiply(rig_world, rot.conjugate(reference))  # C_b, (F, B, 4)
+    mapped_world = forward_kinematics(mirrored.motion)[1]
+    change = rot.multiply(rig_world, rot.conjugate(mapped_world))  # C_b, (F, B, 4)
     owner = {j: names.index(bone) for bone, chain in mapping.chains.items() for j in chain if bone not in _OWN_MOTION}
     source_world = forward_kinematics(source)[1]
     local_src = np.asarray(source.local_rotations_quat_wxyz)

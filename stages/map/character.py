@@ -187,12 +187,13 @@ def _map(poses: Motion, path: Path, rig: Rig) -> Character:
     to_pelvis = rot.conjugate(bind_world[pelvis])
     lateral = rot.rotate(to_pelvis, _unit(bind_pos[left] - bind_pos[right]))
     up = rot.rotate(to_pelvis, np.array([0.0, 1.0, 0.0]))
-    limbs, bends = {}, {}
+    limbs: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    bends: dict[str, np.ndarray] = {}
     for side in SIDES:
-        for kind, bones in _LIMB_BONES.items():
-            if not all(mapping.chains.get(f"{side}_{b}") for b in bones):
+        for kind, parts in _LIMB_BONES.items():
+            if not all(mapping.chains.get(f"{side}_{b}") for b in parts):
                 continue
-            top, middle, end = (mapping.chains[f"{side}_{b}"][0] for b in bones)
+            top, middle, end = (mapping.chains[f"{side}_{b}"][0] for b in parts)
             below_top, below_middle, below_end = (_subtree(parents, j) for j in (top, middle, end))
             limbs[f"{side}_{kind}"] = (np.array(sorted(below_top - below_middle)), np.array(sorted(below_middle - below_end)))
             if kind == "leg":

@@ -125,7 +125,9 @@ def _gather(mapping: Mapping) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, 
     """The mapped bones, their start points ``(B,)``, end points ``(B, E)`` and the weights
     ``(B, E)`` that average those (each mapping's worked out once)."""
     hip = mapping.start("hip")
-    bones, starts, ends = [], [], []
+    bones: list[str] = []
+    starts: list[int] = []
+    ends: list[list[int]] = []
     for bone, end in mapping.ends.items():
         start = hip if bone == "hip_to_torso" else mapping.start(bone)
         if start is None:
@@ -136,9 +138,9 @@ def _gather(mapping: Mapping) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, 
     width = max((len(e) for e in ends), default=1)
     index = np.zeros((len(ends), width), dtype=np.intp)
     weights = np.zeros((len(ends), width))
-    for i, end in enumerate(ends):
-        index[i, : len(end)] = end
-        weights[i, : len(end)] = 1.0 / len(end)
+    for i, points in enumerate(ends):
+        index[i, : len(points)] = points
+        weights[i, : len(points)] = 1.0 / len(points)
     result = (tuple(bones), np.array(starts, dtype=np.intp), index, weights)
     for array in result[1:]:
         array.flags.writeable = False

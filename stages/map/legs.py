@@ -28,7 +28,7 @@ from mocap.pipeline.contact import horizontal_speed, percentile
 from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
-from .aims import LIMBS, Aims, _const_m, _get_m, _set_m
+from .aims import Aims, _const_m, _get_m, _set_m
 from .feet import sole_height
 from .geometry import unit
 from .inputs import RetargetInputs

@@ -148,7 +148,7 @@ def load_preset(name_or_path: str | Path) -> Preset:
     return _packaged_preset(str(name_or_path))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _packaged_preset(name: str) -> Preset:
     text = resources.files("mocap.configs").joinpath(f"mappings/{name}.toml").read_text(encoding="utf-8")
     return _parse_text(text, f"configs/mappings/{name}.toml")

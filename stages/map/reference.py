@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -166,7 +167,7 @@ class Reference:
                 "points": np.round(self.points, 9).tolist(), "held": self.held}
 
     @staticmethod
-    def from_json(data: dict[str, object]) -> Reference:
+    def from_json(data: dict[str, Any]) -> Reference:
         return Reference(frame=int(data["frame"]), pelvis=np.array(data["pelvis"], dtype=np.float64),  # type: ignore[arg-type]
                          feet={str(k): np.array(v, dtype=np.float64) for k, v in dict(data["feet"]).items()},  # type: ignore[call-overload]
                          leg_m=float(data["leg_m"]), points=np.array(data["points"], dtype=np.float64).reshape(-1, 3),  # type: ignore[arg-type]

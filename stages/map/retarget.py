@@ -88,7 +88,7 @@ def retarget(
 
 
 def _scaled(skeleton: Skeleton, offsets: np.ndarray) -> Skeleton:
-    factor = float(np.linalg.norm(offsets[1:]) / max(np.linalg.norm(np.asarray(skeleton.offsets_m)[1:]), 1e-12))
+    factor = float(np.linalg.norm(offsets[1:])) / max(float(np.linalg.norm(np.asarray(skeleton.offsets_m)[1:])), 1e-12)
     return Skeleton(
         names=skeleton.names,
         parents=skeleton.parents,

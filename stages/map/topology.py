@@ -117,7 +117,7 @@ def _find_hips(shape: _Shape) -> tuple[int, list[int], int, list[int]] | None:
     for j in range(shape.skeleton.num_joints):
         y0 = float(shape.points[j, 1])
 
-        def down(c: int) -> bool:
+        def down(c: int, y0: float = y0) -> bool:
             return shape.reach_down(c, y0) > 0.3 * h and shape.reach_up(c, y0) < 0.1 * h
 
         branches: list[tuple[int, int | None]] = [(c, None) for c in shape.children(j)]
@@ -130,9 +130,9 @@ def _find_hips(shape: _Shape) -> tuple[int, list[int], int, list[int]] | None:
         ups = [c for c, _ in branches if shape.reach_up(c, y0) > 0.15 * h]
         if len(downs) >= 2 and ups:
             downs.sort(key=lambda b: float(shape.points[shape.line(b[0]), 1].min()))
-            legs = downs[:2]
+            pair = downs[:2]
             spine = max(ups, key=lambda c: shape.reach_up(c, y0))
-            return j, [c for c, _ in legs], spine, sorted({via for _, via in legs if via is not None})
+            return j, [c for c, _ in pair], spine, sorted({via for _, via in pair if via is not None})
     return None
 
 

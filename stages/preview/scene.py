@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -79,7 +80,7 @@ def _decorate(spec: mujoco.MjSpec, width: int, height: int, shadow_size: int, sa
                   mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM, diffuse=[0.7, 0.7, 0.65], specular=[0.15, 0.15, 0.15])
 
 
-def _context(backend: str, width: int, height: int) -> object:
+def _context(backend: str, width: int, height: int) -> Any:
     if backend not in _BACKENDS:
         raise StageError(f"preview: invalid gl backend {backend!r}. Valid backends: {list(_BACKENDS)}")
     try:
@@ -96,7 +97,7 @@ def _context(backend: str, width: int, height: int) -> object:
         raise StageError(f"preview: cannot open an OpenGL context with {backend} ({' '.join(str(exc).split())}); {hint}") from None
 
 
-def motion_qpos(character: object, motion: Motion) -> np.ndarray:
+def motion_qpos(character: Any, motion: Motion) -> np.ndarray:
     """``(F, nq)`` states of ``character`` that put it in ``motion``'s pose at each frame."""
     from mocap.stages.track.reference import frame_targets, model_states
 
@@ -119,7 +120,7 @@ class Scene:
     ``(height, width, 3)`` uint8 frames, top row first. With a ``skin`` (:mod:`.skin`), the
     character drawn is that skin, posed by ``render``'s ``bones``; the rig's capsules are hidden."""
 
-    def __init__(self, character: object, width: int, height: int, backend: str, skin: Skin | None = None) -> None:
+    def __init__(self, character: Any, width: int, height: int, backend: str, skin: Skin | None = None) -> None:
         self.character = character
         self.model = character.model
         self.width, self.height = width, height

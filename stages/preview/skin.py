@@ -72,14 +72,15 @@ def skin_of(character: Motion) -> Skin:
         vertex, slot = np.nonzero((indices == k) & (weights > 0))
         vertex_ids.append(vertex.astype(np.int64))
         vertex_weights.append(weights[vertex, slot].astype(np.float64))
-    linear = mesh.bind_world[:, :3, :3]
+    bind = mesh.bind_matrices()
+    linear = bind[:, :3, :3]
     u, _, vt = np.linalg.svd(linear)
     bind_quat = rot.from_matrix(u @ vt)  # the turn of a bind matrix that may carry a scale
     return Skin(
         joints=joints,
         vertices=mesh.positions_m @ to_mj.T,
         faces=np.array(triangles, dtype=np.int64).reshape(-1, 3),
-        bind_pos=mesh.bind_world[:, :3, 3] @ to_mj.T,
+        bind_pos=bind[:, :3, 3] @ to_mj.T,
         bind_quat=rot.multiply(to_mj_quat, bind_quat),
         vertex_ids=tuple(vertex_ids),
         weights=tuple(vertex_weights),

@@ -203,7 +203,7 @@ def _fall_reference(direction: str, source: Asset, character: Any, control_rate:
     digest = asset_digest(source, setting=f"stages.track.falls.{direction}")
     key = (digest, control_rate, character.bones, *(a.tobytes() for a in (character.dof_bone, character.dof_axes, character.lower, character.upper)))
     if key not in _FALL_TARGETS:
-        targets = build_reference(_fall_motion(source, digest), character, control_rate).q
+        targets = build_reference(_fall_motion(source, digest), character, control_rate).q  # type: ignore[arg-type]  # paths and resources hash
         targets.flags.writeable = False
         _FALL_TARGETS[key] = targets
     return _FALL_TARGETS[key]

@@ -203,7 +203,7 @@ def test_a_pool_runs_children_side_by_side() -> None:
         pool.start(lambda send, k=k: (time.sleep(1.0), send({"k": k})), tag=k)
     seen = []
     while pool.running:
-        for child, message in pool.events():
+        for _child, message in pool.events():
             if message is not None:
                 seen.append(message["k"])
     assert sorted(seen) == [0, 1, 2] and time.monotonic() - started < 2.5
