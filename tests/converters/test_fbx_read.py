@@ -143,7 +143,7 @@ def test_skinned_files_that_once_crashed_the_reader_inspect_and_are_refused_at_m
 
 
 def test_every_fbx_reads_again_and_again_under_a_collector_that_runs_at_every_allocation() -> None:
-    # The ufbx bindings miscount their references; converters/fbx_scene.py makes up for it. With the
+    # The ufbx bindings miscount their references; converters/fbx/scene.py makes up for it. With the
     # debug allocator (freed memory poisoned) and a collection at every allocation, a miscount shows
     # as a crash of this child process, not of the test run.
     script = (

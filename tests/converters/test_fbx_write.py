@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mocap.converters.fbx import read_fbx, write_fbx
-from mocap.converters.fbx_write import KTIME_PER_SECOND
+from mocap.converters.fbx.write import KTIME_PER_SECOND
 from mocap.pipeline import ReadOptions, StageContext, WriteOptions
 from mocap.pipeline.kinematics import forward_kinematics
 from mocap.pipeline.registry import reader_for

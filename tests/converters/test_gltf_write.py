@@ -13,7 +13,7 @@ import pytest
 
 from mocap.converters.fbx import read_fbx
 from mocap.converters.gltf import read_gltf
-from mocap.converters.gltf_write import _vertices, write_glb, write_gltf
+from mocap.converters.gltf.write import _vertices, write_glb, write_gltf
 from mocap.pipeline import ReadOptions, StageContext, WriteOptions
 from mocap.pipeline.kinematics import forward_kinematics, skinned_vertices
 from mocap.pipeline.registry import reader_for

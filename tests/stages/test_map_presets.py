@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocap.converters.gltf import read_gltf
-from mocap.converters.gltf_write import write_glb
+from mocap.converters.gltf import read_gltf, write_glb
 from mocap.pipeline import StageContext
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.errors import StageError

@@ -17,7 +17,7 @@ How
     files: centimetres declared, CMU units x 100 stored) is replaced by a detected one, with a
     warning; ``stages.import.units`` overrides.
 
-Every ufbx element is reached through :class:`~.fbx_scene.FbxScene`, which keeps the bindings'
+Every ufbx element is reached through :class:`~.scene.FbxScene`, which keeps the bindings'
 reference counts straight (they crash the interpreter otherwise); everything is copied into numpy
 arrays before the scene is freed.
 """
@@ -30,17 +30,16 @@ from typing import Any
 import numpy as np
 
 from mocap.pipeline.errors import ConfigError, InputError
-from mocap.pipeline.formats import Format, ReadOptions, Warn
+from mocap.pipeline.formats import ReadOptions, Warn
 from mocap.pipeline.motion import MAX_FRAME_TIME_S, MAX_FRAMES, MIN_FRAME_TIME_S, Motion
 
-from .fbx_mesh import read_skinned_mesh
-from .fbx_mesh import ufbx_matrix as _matrix
-from .fbx_sample import baked_world
-from .fbx_scene import FbxScene
-from .fbx_write import write_fbx
-from .world_pose import SampledScene, motions_from_world
+from ..world_pose import SampledScene, motions_from_world
+from .mesh import read_skinned_mesh
+from .mesh import ufbx_matrix as _matrix
+from .sample import baked_world
+from .scene import FbxScene
 
-__all__ = ["FBX", "read_fbx", "write_fbx"]
+__all__ = ["read_fbx"]
 
 _INSTALL_HINT = "pip install ufbx"
 
@@ -197,15 +196,3 @@ def read_fbx(path: Path, options: ReadOptions = ReadOptions(), warn: Warn = lamb
         mesh = mesh if factor == 1.0 else mesh.scaled(factor)
         motions = [m.replace(mesh=mesh) for m in motions]
     return motions
-
-
-FBX = Format(
-    name="fbx",
-    extensions=(".fbx",),
-    version="5",
-    description="Autodesk FBX: binary and ASCII read (ufbx), binary 7.4 written, skinned mesh carried",
-    read=read_fbx,
-    write=write_fbx,
-    requires=("ufbx",),
-    install_hint=_INSTALL_HINT,
-)

@@ -29,15 +29,14 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.boundary import whole_frame_rate
-from mocap.pipeline.formats import Format, Warn, WriteOptions
+from mocap.pipeline.formats import Warn, WriteOptions
 from mocap.pipeline.kinematics import bind_matrices
 from mocap.pipeline.mesh import SkinnedMesh
 from mocap.pipeline.motion import Motion
 
-from .capsules import capsule_body, rig_radii
-from .gltf import read_gltf
+from ..capsules import capsule_body, rig_radii
 
-__all__ = ["GLB", "GLTF_WRITER", "write_glb", "write_gltf"]
+__all__ = ["write_glb", "write_gltf"]
 
 _FLOAT, _UINT, _USHORT = 5126, 5125, 5123
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -228,23 +227,3 @@ def write_gltf(motion: Motion, path: Path, options: WriteOptions = WriteOptions(
     binary.write_bytes(data)
     path.write_bytes(_json_bytes(document))
     return [path, binary]
-
-
-GLB = Format(
-    name="glb",
-    extensions=(".glb",),
-    description="binary glTF 2.0, skinned mesh and animation (write; read as gltf)",
-    write=write_glb,
-    requires=("trimesh",),
-    install_hint="pip install trimesh",
-)
-
-GLTF_WRITER = Format(
-    name="gltf",
-    extensions=(".gltf", ".glb", ".vrm"),
-    description="glTF 2.0: .glb, .gltf with its buffers and VRM's .vrm (a .glb) read; .gltf + .bin written",
-    read=read_gltf,
-    write=write_gltf,
-    requires=("trimesh",),
-    install_hint="pip install trimesh",
-)

@@ -25,8 +25,8 @@ import numpy as np
 
 from mocap.pipeline.mesh import SkinnedMesh
 
-from .fbx_binary import Int64, Node
-from .fbx_document import P
+from .binary import Int64, Node
+from .document import P
 
 __all__ = ["add_mesh"]
 

@@ -6,7 +6,7 @@ What is read
     polygon, and per cluster its bone's name, vertex indices, weights and the bone's world matrix
     at bind time (the mesh's geometry-to-world times the inverse of the cluster's geometry-to-bone).
     Every element (mesh, instance, material, cluster, bone) is reached through
-    :class:`~.fbx_scene.FbxScene`, which keeps the ufbx bindings' reference counts straight.
+    :class:`~.scene.FbxScene`, which keeps the ufbx bindings' reference counts straight.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from mocap.pipeline.formats import Warn
 from mocap.pipeline.mesh import SkinnedMesh
 
-from .fbx_scene import FbxScene
+from .scene import FbxScene
 
 __all__ = ["read_skinned_mesh", "ufbx_matrix"]
 

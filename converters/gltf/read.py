@@ -8,7 +8,7 @@ What is read
     (``<file>@<animation>`` when there are several), sampled at ``stages.import.fps`` or, by
     default, at the rate of its keys but at least 24 fps (RiggedFigure has two keys per channel);
     LINEAR, STEP and CUBICSPLINE samplers. The skinned mesh, its materials and their base colour
-    images are kept (:mod:`.gltf_mesh`). glTF is meters and
+    images are kept (:mod:`.mesh`). glTF is meters and
     +Y up by definition; a skeleton whose height says otherwise (the Fox, about 79 units tall) is
     read in the unit that makes it plausible, with a warning.
 
@@ -25,14 +25,14 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.errors import InputError
-from mocap.pipeline.formats import Format, ReadOptions, Warn
+from mocap.pipeline.formats import ReadOptions, Warn
 from mocap.pipeline.motion import MAX_FRAMES, Motion
 
-from .gltf_json import Doc, Value
-from .gltf_mesh import skinned_mesh
-from .world_pose import SampledScene, motions_from_world
+from ..world_pose import SampledScene, motions_from_world
+from .document import Doc, Value
+from .mesh import skinned_mesh
 
-__all__ = ["GLTF", "read_gltf"]
+__all__ = ["read_gltf"]
 
 _SAMPLED_PATHS = ("translation", "rotation", "scale")
 
@@ -282,11 +282,3 @@ def _read(doc: Doc, options: ReadOptions, warn: Warn) -> list[Motion]:
             mesh = mesh if factor == 1.0 else mesh.scaled(factor)
             motions = [m.replace(mesh=mesh) for m in motions]
     return motions
-
-
-GLTF = Format(
-    name="gltf",
-    extensions=(".glb", ".gltf", ".vrm"),
-    description="glTF 2.0, .glb, .gltf with its buffers, and VRM's .vrm (read)",
-    read=read_gltf,
-)

@@ -1,9 +1,9 @@
 """Binary FBX 7.4 writer: a skeleton of LimbNodes with one take of its animation.
 
 The file
-    The container (records, properties, header and footer) is :mod:`.fbx_binary`; the document
+    The container (records, properties, header and footer) is :mod:`.binary`; the document
     around the objects (header extension, documents, definitions with property templates, takes)
-    is :mod:`.fbx_document`; ``converters/README.md`` says what Autodesk's FBX SDK and assimp need
+    is :mod:`.document`; ``converters/README.md`` says what Autodesk's FBX SDK and assimp need
     of each. What is written:
 
     - ``GlobalSettings``: axes (+Y up, front +Z, or +Z up, front -Y
@@ -38,9 +38,9 @@ from mocap.pipeline.formats import Warn, WriteOptions
 from mocap.pipeline.kinematics import bind_matrices
 from mocap.pipeline.motion import Motion
 
-from .fbx_binary import Int64, Node, encode_file
-from .fbx_document import P, definitions, documents, header_records, takes
-from .fbx_write_mesh import add_mesh
+from .binary import Int64, Node, encode_file
+from .document import P, definitions, documents, header_records, takes
+from .write_mesh import add_mesh
 
 __all__ = ["write_fbx", "KTIME_PER_SECOND"]
 

@@ -21,8 +21,8 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 
-from .fbx_scene import FbxScene
-from .world_pose import JointLocals
+from ..world_pose import JointLocals
+from .scene import FbxScene
 
 __all__ = ["baked_world"]
 

@@ -6,7 +6,7 @@ Unreal and Unity, and assimp), found by their behaviour on files that differ in 
 (``converters/README.md`` has the findings):
 
 - ``FBXHeaderExtension`` with ``EncryptionType`` 0 and a ``CreationTimeStamp``, and the top-level
-  ``FileId`` and ``CreationTime`` (:mod:`.fbx_binary`): without them the SDK reads no object.
+  ``FileId`` and ``CreationTime`` (:mod:`.binary`): without them the SDK reads no object.
 - ``Documents`` (one document whose ``ActiveAnimStackName`` is the take) and ``References``, as
   every SDK-written file has them.
 - ``Definitions``: each object type with its count, and a ``PropertyTemplate`` with the defaults
@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from .fbx_binary import CREATION_TIME, FILE_ID, VERSION, Int64, Node, Raw
+from .binary import CREATION_TIME, FILE_ID, VERSION, Int64, Node, Raw
 
 __all__ = ["P", "header_records", "documents", "definitions", "takes"]
 

@@ -6,7 +6,7 @@ colour image (from the GLB, a ``data:`` URI, or a file inside the model's own fo
 else is opened). glTF skins a vertex with its joints' global transforms times their inverse bind
 matrices and ignores the mesh node's own transform, so the positions as stored are the bind pose
 in the scene's world, and a joint's bind pose is the inverse of its inverse bind matrix. Every
-value is read through :mod:`.gltf_json`, so a malformed one is refused with its place.
+value is read through :mod:`.document`, so a malformed one is refused with its place.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from mocap.pipeline.mesh import SkinnedMesh
 
-from .gltf_json import Doc, Value
+from .document import Doc, Value
 
 __all__ = ["skinned_mesh"]
 
