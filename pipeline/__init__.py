@@ -10,11 +10,13 @@ from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
+from .artifacts import Report
 from .errors import ConfigError, InputError, MocapError, MotionError, PluginError, StageError, UsageError
 from .formats import Format, ReadOptions, WriteOptions
 from .kinematics import forward_kinematics, rest_pose, skinned_vertices, world_positions
 from .mesh import SkinnedMesh
 from .motion import Motion, SourceInfo
+from .reporting import ClipFiles, Column, Headline, ReportPart
 from .skeleton import Skeleton
 from .stage import InputFile, Stage, StageContext
 
@@ -24,8 +26,11 @@ except PackageNotFoundError:  # running from a source tree that was not installe
     __version__ = "0+unknown"
 
 __all__ = [
+    "ClipFiles",
+    "Column",
     "ConfigError",
     "Format",
+    "Headline",
     "InputError",
     "InputFile",
     "MocapError",
@@ -33,6 +38,8 @@ __all__ = [
     "MotionError",
     "PluginError",
     "ReadOptions",
+    "Report",
+    "ReportPart",
     "Skeleton",
     "SkinnedMesh",
     "SourceInfo",

@@ -22,9 +22,11 @@ from .config import Settings, load_settings
 from .errors import MocapError, UsageError
 from .isolation import Child, ChildPool, Death, run_child
 from .names import safe_component
-from .registry import format_for_path, readable_extensions
-from .report_html import clip_metrics, index_page
+from .registry import format_for_path, get_stage, readable_extensions
+from .report_html import index_page
+from .reporting import columns_of, headline_of
 from .runner import ClipResult, prepare_stages, readable_json, results_from_json, run_input, run_input_if_cached, write_report
+from .stage import Stage
 
 __all__ = ["collect_inputs", "assign_labels", "shard_of", "shard_inputs", "summary_name", "index_name", "BatchResult", "run_batch"]
 
@@ -104,6 +106,7 @@ class BatchResult:
     clips: list[ClipResult]
     inputs: int
     seconds: float
+    stages: Sequence[Stage] = ()  # the pipeline's, for the clips' headline figures
 
     @property
     def failed(self) -> list[ClipResult]:
@@ -117,6 +120,12 @@ class BatchResult:
         if not kinds:
             return 0
         return 3 if "infrastructure" in kinds else 4 if "internal" in kinds else 1
+
+    def metrics(self, clip: ClipResult) -> dict[str, Any]:
+        """A clip's line of summary.json and index.html: frames and rate, every stage's headline
+        values (:mod:`.reporting`), the warnings counted."""
+        values, _ = headline_of(self.stages, clip.reports)
+        return {"frames": clip.motion.get("frames"), "fps": clip.motion.get("fps"), **values, "warnings": len(clip.warnings)}
 
     def summary(self) -> dict[str, Any]:
         from . import __version__
@@ -144,7 +153,7 @@ class BatchResult:
                     "seconds": round(c.seconds, 6),
                     "outputs": [f"{c.clip}/{o}" for o in c.outputs],
                     "cached_stages": [s.name for s in c.stages if s.cached],
-                    "metrics": clip_metrics({**c.reports, "motion": c.motion, "warnings": c.warnings}),
+                    "metrics": self.metrics(c),
                 }
                 for c in self.clips
             ],
@@ -355,8 +364,9 @@ def run_batch(
         prepare_stages(settings)  # before the children fork: they inherit what it loads
         done.update(_run_local(pending, settings, cache, out_root, jobs, debug, clip_timeout_s, on_result))
     clips = [r for label in labels for r in done.get(label, [])]
-    batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started)
+    stages = [get_stage(name)() for name in settings.pipeline.stages]
+    batch = BatchResult(clips=clips, inputs=len(inputs), seconds=time.perf_counter() - started, stages=stages)
     summary = batch.summary()
     atomic_write_bytes(out_root / summary_name(shard), readable_json(summary).encode("utf-8"), durable=False)
-    atomic_write_bytes(out_root / index_name(shard), index_page(summary).encode("utf-8"), durable=False)
+    atomic_write_bytes(out_root / index_name(shard), index_page(summary, columns_of(stages)).encode("utf-8"), durable=False)
     return batch

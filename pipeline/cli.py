@@ -323,6 +323,9 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
         task = progress.add_task("clips", total=total, note="")
         for name in settings.pipeline.stages:  # a bar per stage: its runs done, computed or from the cache
             stage_tasks[name] = progress.add_task(f"  {name}", total=total, note="")
+    from .registry import get_stage
+
+    pipeline_stages = [get_stage(name)() for name in settings.pipeline.stages]
     done_inputs: set[str] = set()
     started = time.perf_counter()
     tally = {"cached": 0, "failed": 0}
@@ -351,7 +354,7 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
                     per_stage[stage.name][int(stage.cached)] += 1
                     progress.update(stage_tasks[stage.name], advance=1, note=f"{per_stage[stage.name][1]} cached")
         if not interactive:  # a log: a line per clip as it finishes (a terminal gets the table at the end)
-            out.print(clip_line(result), markup=False)
+            out.print(clip_line(result, pipeline_stages), markup=False)
         if result.input not in done_inputs:
             done_inputs.add(result.input)
             finished += 1
@@ -378,10 +381,10 @@ def _run_inputs(args: argparse.Namespace, inputs: list[Path]) -> int:
     return batch.exit_status
 
 
-def clip_line(result: Any) -> str:
-    """One line for a finished clip: its name, status, frames, stages, time, headline figures and
-    how many warnings it had."""
-    from .report_html import clip_metrics
+def clip_line(result: Any, stages: Sequence[Any] = ()) -> str:
+    """One line for a finished clip: its name, status, frames, stages, time, the ``stages``'
+    headline figures (:mod:`.reporting`) and how many warnings it had."""
+    from .reporting import headline_of
 
     status = "ok" if result.status == "ok" else f"FAILED at {result.stage}"
     cached = sum(s.cached for s in result.stages)
@@ -389,13 +392,7 @@ def clip_line(result: Any) -> str:
     if result.motion.get("frames"):
         parts.append(f"{result.motion['frames']} frames")
     parts += [f"{len(result.stages)} stages ({cached} cached)", f"{result.seconds:.2f} s"]
-    metrics = clip_metrics(result.to_json())
-    if metrics.get("mpjpe_m") is not None:
-        parts.append(f"MPJPE {100.0 * metrics['mpjpe_m']:.1f} cm")
-    if metrics.get("mpjpe_m") is not None or metrics.get("fall"):
-        parts.append(f"fall {metrics['fall']}" if metrics.get("fall") else "no fall")
-    if metrics.get("mapping_confidence") is not None:
-        parts.append(f"mapped {metrics['mapping_confidence']:.2f}")
+    parts += headline_of(stages, result.reports)[1]
     if result.warnings:
         parts.append(f"{len(result.warnings)} warning{'s' if len(result.warnings) > 1 else ''}")
     return "  ".join(parts)
@@ -563,8 +560,11 @@ def _describe(path: Path) -> tuple[Any, dict[str, Any]]:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     if not args.path.is_file():
         raise UsageError(f"{args.path}: no such file")
+    from .registry import stages
+
     motion, info = _describe(args.path)
-    info["mapping"] = _mapping_summary(motion, args.save_mapping)
+    found = [d for d in (stage().describe(motion, save_to=args.save_mapping) for stage in stages().values()) if d is not None]
+    info.update((d.key, d.value) for d in found)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -587,33 +587,10 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         mesh = info["mesh"]
         print(f"  mesh {mesh['name']!r}: {mesh['vertices']} vertices, {mesh['polygons']} polygons, skinned to "
               f"{len(mesh['skin_joints'])} joints, materials {', '.join(mesh['materials']) or '-'}")
-    mapping = info["mapping"]
-    if "preset" in mapping:
-        print(f"  maps onto the rig with {mapping['preset']} (confidence {mapping['confidence']:.2f})"
-              + (f"; unmapped: {', '.join(mapping['unmapped'])}" if mapping["unmapped"] else ""))
-    else:
-        print(f"  does not map onto the rig: {mapping['refused']}")
-    if args.save_mapping:
-        print(f"  mapping saved to {args.save_mapping}")
+    for description in found:
+        for line in description.lines:
+            print(f"  {line}")
     return 0
-
-
-def _mapping_summary(motion: Any, save_to: Path | None) -> dict[str, Any]:
-    """The rig mapping the map stage would detect for a motion."""
-    from mocap.stages.map import detect_mapping, mapping_toml
-
-    from .kinematics import world_positions
-
-    try:
-        mapping, _ = detect_mapping(motion.skeleton, points=world_positions(motion))
-    except MocapError as exc:
-        if save_to:
-            raise
-        return {"refused": str(exc)}
-    if save_to:
-        save_to.write_text(mapping_toml(mapping, motion.skeleton), encoding="utf-8")
-    names = motion.skeleton.names
-    return {"preset": mapping.preset, "confidence": mapping.confidence, "unmapped": [names[j] for j in mapping.unmapped]}
 
 
 def _cmd_cache(args: argparse.Namespace) -> int:

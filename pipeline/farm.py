@@ -25,7 +25,9 @@ from typing import Any
 from .batch import index_name, summary_name
 from .bundle import atomic_write_bytes
 from .errors import UsageError
+from .registry import stages as registered_stages
 from .report_html import index_page
+from .reporting import columns_of
 from .runner import readable_json
 
 __all__ = ["JobPaths", "openjd_bundle", "openjd_command", "deadline_files", "merge_summaries"]
@@ -160,5 +162,6 @@ def merge_summaries(out: Path, shards: int) -> dict[str, Any]:
     merged["failures"] = [f for p in parts for f in p["failures"]]
     merged["results"] = sorted((r for p in parts for r in p["results"]), key=lambda r: r["clip"])
     atomic_write_bytes(out / summary_name(None), readable_json(merged).encode("utf-8"), durable=False)
-    atomic_write_bytes(out / index_name(None), index_page(merged).encode("utf-8"), durable=False)
+    stages = [stage() for stage in registered_stages().values()]  # the shards ran some of them: their columns with values are shown
+    atomic_write_bytes(out / index_name(None), index_page(merged, columns_of(stages)).encode("utf-8"), durable=False)
     return merged

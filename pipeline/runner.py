@@ -14,7 +14,7 @@ import hashlib
 import json
 import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
@@ -28,13 +28,13 @@ from .config import Settings
 from .errors import InfrastructureError, MocapError
 from .names import safe_component, unique_components
 from .registry import get_stage
-from .report_html import clip_page, timeline_from_json
+from .report_html import clip_page
+from .reporting import ClipFiles, parts_of
 from .stage import InputFile, Stage, StageContext
 
 __all__ = ["StageRecord", "ClipResult", "FailureKind", "prepare_stages", "run_input", "run_input_if_cached", "clip_folder_names", "write_report", "readable_json"]
 
 
-_TIMELINE = "preview/timeline.json"  # the preview stage's series, plotted in report.html
 
 #: Why a clip failed: ``input`` (the file or its settings), ``crash`` (native code died or the
 #: clip ran past its time limit), ``infrastructure`` (worth a retry: a full disk, a lost
@@ -71,7 +71,7 @@ class ClipResult:
     outputs: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     motion: dict[str, Any] = field(default_factory=dict)
-    reports: dict[str, Any] = field(default_factory=dict)  # e.g. "tracking": {...} from the track stage
+    reports: dict[str, Any] = field(default_factory=dict)  # the stages' reports by artifact name, as report.json has them
     seconds: float = 0.0
     traceback: str | None = None
 
@@ -366,7 +366,7 @@ def _run_input_stages(
     except _Failure as failure:
         fail(head, failure.stage, failure.reason, failure.tb, failure.kind)
         head.seconds = time.perf_counter() - started
-        write_report(out_root / label, head)
+        write_report(out_root / label, head, stages=stages)
         return [finished(head)]
 
     results: list[ClipResult] = []
@@ -381,7 +381,6 @@ def _run_input_stages(
                             warnings=list(head.warnings), motion=_summary_from_meta(entry))
         available = {"source": _Lazy(_sub_key(clips.key, f"{index}/{entry['name']}"), loader=functools.partial(_clip_motion, clips, index))}
         output_state: dict[str, Any] | None = None
-        timeline: bytes | None = None
         try:
             for stage in stages[1:]:
                 context = replace(base, clip=out_name, warn=result.warnings.append)
@@ -399,13 +398,10 @@ def _run_input_stages(
                 if current is not None:
                     result.outputs = current
                     output_state = json.loads((folder / "report.json").read_bytes())["output_state"]
-                    if _TIMELINE in current:
-                        timeline = (folder / _TIMELINE).read_bytes()
                 else:
                     written = _write_outputs(files.get(), folder)
                     result.outputs = sorted(written)
                     output_state = {"files_key": files.key, "files": written}
-                    timeline = files.get().files.get(_TIMELINE)
         except _Failure as failure:
             fail(result, failure.stage, failure.reason, failure.tb, failure.kind)
         except MocapError as exc:
@@ -413,16 +409,15 @@ def _run_input_stages(
         except OSError as exc:
             fail(result, "output", f"{out_root / out_name}: {exc.strerror or exc}", kind=failure_kind(exc))
         result.seconds = (time.perf_counter() - clip_started) + (shared_seconds if index == 0 else 0.0)
-        write_report(out_root / out_name, result, output_state, timeline)
+        write_report(out_root / out_name, result, output_state, stages=stages)
         results.append(finished(result))
     return results
 
 
-def write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None,
-                 timeline: bytes | None = None) -> None:
-    """report.json, and report.html beside it (with the plots of the preview's ``timeline`` when
-    it made one). A report that cannot be written adds a warning to ``result``; the summary
-    still carries the result."""
+def write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None, *, stages: Sequence[Stage] = ()) -> None:
+    """report.json, and report.html beside it with the ``stages``' parts (read from the clip's
+    files, already written in ``folder``). A report that cannot be written adds a warning to
+    ``result``; the summary still carries the result."""
     data = result.to_json()
     if output_state is not None:
         data["output_state"] = output_state
@@ -430,10 +425,17 @@ def write_report(folder: Path, result: ClipResult, output_state: Mapping[str, An
     try:
         atomic_write_bytes(target, readable_json(data).encode("utf-8"), durable=False)
         target = folder / "report.html"
-        page = clip_page(data, timeline_from_json(timeline) if timeline else None)
+        page = clip_page(data, parts_of(stages, result.reports, ClipFiles(outputs=list(result.outputs), read=functools.partial(_read_output, folder))))
         atomic_write_bytes(target, page.encode("utf-8"), durable=False, skip_identical=True)
     except OSError as exc:
         result.warnings.append(f"report: cannot write {target} ({exc.strerror or exc})")
+
+
+def _read_output(folder: Path, name: str) -> bytes | None:
+    try:
+        return (folder / name).read_bytes()
+    except OSError:
+        return None
 
 
 def readable_json(value: Any, depth: int = 2, _level: int = 0) -> str:

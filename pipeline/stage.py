@@ -40,6 +40,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .assets import Asset
+from .reporting import ClipFiles, Column, Description, Headline, ReportPart
 
 __all__ = ["Stage", "StageContext", "InputFile"]
 
@@ -87,6 +88,8 @@ class Stage(ABC):
     consumes: ClassVar[tuple[str, ...]] = ()
     produces: ClassVar[tuple[str, ...]] = ()
     Config: ClassVar[type]
+    #: index.html's columns for this stage's headline values (:mod:`~mocap.pipeline.reporting`).
+    columns: ClassVar[tuple[Column, ...]] = ()
 
     def inputs_for(self, config: Any, available: Mapping[str, Any]) -> tuple[str, ...]:
         """Names of the artifacts this run reads, among ``available`` (default: ``consumes``).
@@ -109,6 +112,22 @@ class Stage(ABC):
         which inherits what the process holds. A stage keeps it in a per-process memo that ``run``
         reads too, so ``run`` works without it. Raise a :class:`~mocap.pipeline.errors.ConfigError`
         when the shared thing is unusable: no clip could succeed. Default: nothing."""
+
+    def headline(self, reports: Mapping[str, Any]) -> Headline:
+        """A clip's headline figures from this stage's reports (``reports``: the clip's, by
+        artifact name), for summary.json, index.html and the log. Default: none."""
+        return Headline()
+
+    def report_part(self, reports: Mapping[str, Any], clip: ClipFiles) -> ReportPart:
+        """What this stage adds to the clip's report.html (see :mod:`~mocap.pipeline.reporting`).
+        Default: nothing."""
+        return ReportPart()
+
+    def describe(self, motion: Any, *, save_to: Path | None = None) -> Description | None:
+        """What this stage makes of a file's first clip, for ``mocap inspect``; ``save_to``: a file
+        the user asked for what it made (the map stage: its mapping as an editable preset, with
+        ``--save-mapping``). Default: nothing."""
+        return None
 
     def fingerprint(self, config: Any, context: StageContext) -> Mapping[str, str]:
         """Extra facts that change this stage's output and so belong in its cache key (default none).

@@ -24,10 +24,12 @@ from mocap.pipeline.assets import Asset, packaged
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, MocapError, StageError
 from mocap.pipeline.motion import Motion
+from mocap.pipeline.reporting import ClipFiles, Description, Headline, ReportPart
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
 
+from . import reporting
 from .back import to_source
 from .character import Character, load_character
 from .geometry import bone_segments
@@ -117,6 +119,16 @@ class MapStage(Stage):
     consumes = ("source",)
     produces = ("rig", "mapping")
     Config = MapConfig
+
+    def describe(self, motion: Motion, *, save_to: Path | None = None) -> Description:
+        """The mapping this stage would detect for ``motion`` (``save_to``: written as a preset)."""
+        return reporting.describe(motion, save_to)
+
+    def headline(self, reports: MappingABC[str, Any]) -> Headline:
+        return reporting.headline(reports)
+
+    def report_part(self, reports: MappingABC[str, Any], clip: ClipFiles) -> ReportPart:
+        return reporting.report_part(reports)
 
     def assets(self, config: MapConfig) -> MappingABC[str, Asset]:
         """The rig, and the mapping file or the packaged presets the mapping comes from."""

@@ -36,6 +36,7 @@ from mocap.pipeline.assets import Asset
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, MocapError, StageError
 from mocap.pipeline.motion import Motion
+from mocap.pipeline.reporting import ClipFiles, ReportPart
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
 
@@ -136,6 +137,11 @@ class PreviewStage(Stage):
     consumes = ("rig", "source", "reference", "trace", "tracking", "files")
     produces = ("files",)
     Config = PreviewConfig
+
+    def report_part(self, reports: Mapping[str, Any], clip: ClipFiles) -> ReportPart:
+        from .reporting import report_part
+
+        return report_part(clip)
 
     def inputs_for(self, config: PreviewConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
         motion = "rig" if "rig" in available else "source"  # source: a clip already on the rig (the demo walk)

@@ -32,8 +32,11 @@ from mocap.pipeline.assets import Asset, asset_digest, packaged
 from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
 from mocap.pipeline.errors import ConfigError, StageError
 from mocap.pipeline.motion import Motion
+from mocap.pipeline.reporting import ClipFiles, Headline, ReportPart
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
+
+from . import reporting
 
 # The MuJoCo modules (.body, .reference, .simulate, .assist, .support, .balance, .output) are imported when the stage
 # runs, so that listing plug-ins or running pipelines without track does not load MuJoCo.
@@ -240,6 +243,13 @@ class TrackStage(Stage):
     consumes = ("rig", "source")
     produces = ("rig", "tracking", "trace", "reference")
     Config = TrackConfig
+    columns = reporting.COLUMNS
+
+    def headline(self, reports: Mapping[str, Any]) -> Headline:
+        return reporting.headline(reports)
+
+    def report_part(self, reports: Mapping[str, Any], clip: ClipFiles) -> ReportPart:
+        return reporting.report_part(reports)
 
     def inputs_for(self, config: TrackConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
         return ("rig",) if "rig" in available else ("source",)

@@ -58,6 +58,14 @@ def test_the_documented_stage_trims_and_the_format_reads_back_what_it_wrote(site
     assert done.returncode == 0, done.stderr
     report = json.loads((tmp_path / "trimmed" / "walk" / "report.json").read_text())
     assert "trim: kept frames 50 to 150" in report["warnings"]
+    assert report["trim"] == {"kept_s": 2.0, "first_frame": 50}
+    # The plug-in's headline figure on every page, through the reporting contract alone.
+    (result,) = json.loads((tmp_path / "trimmed" / "summary.json").read_text())["results"]
+    assert result["metrics"]["kept_s"] == 2.0
+    index = (tmp_path / "trimmed" / "index.html").read_text()
+    assert '<th class="num">kept (s)</th>' in index and '<td class="num" data-sort="2.0">2.0</td>' in index
+    assert "<tr><th>trimmed to</th><td>2.00 s from frame 50</td></tr>" in (tmp_path / "trimmed" / "walk" / "report.html").read_text()
+    assert "kept 2.00 s" in done.stdout  # the clip's line in the log
     (trimmed,) = read_bvh(tmp_path / "trimmed" / "walk" / "walk.bvh")
     assert trimmed.num_frames == 101  # 1 s to 3 s at 50 fps
     again = run_cli("run", tmp_path / "trimmed" / "walk" / "walk.mjson", "-o", tmp_path / "again", "--no-cache",

@@ -21,6 +21,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -44,16 +45,26 @@ def checkout(rev: str | None, root: Path) -> Path:
     (view / "mocap").mkdir(parents=True)
     for folder in FOLDERS:
         (view / "mocap" / folder).symlink_to(tree / folder)
+    # The revision's own entry points (they name its modules), ahead of the installed ones: the
+    # first distribution of a name on the path is the one its entry points come from.
+    project = tomllib.loads((tree / "pyproject.toml").read_text())["project"]
+    info = view / "mocap_pipeline-0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {project['name']}\nVersion: 0\n")
+    groups = project.get("entry-points", {})
+    (info / "entry_points.txt").write_text("".join(f"[{group}]\n" + "".join(f"{k} = {v}\n" for k, v in points.items()) for group, points in groups.items()))
     return view
 
 
 def run(view: Path, out: Path, args: argparse.Namespace) -> None:
     env = {"PYTHONPATH": str(view), "PATH": "/usr/bin:/bin", "MUJOCO_GL": "egl", "HOME": str(out.parent)}
-    where = subprocess.run([sys.executable, "-c", "import mocap.pipeline as p; print(p.__file__)"], env=env, capture_output=True, text=True, check=True)
+    # Run outside the repository: its folder holds the installed package's metadata, ahead of the view's on the path.
+    where = subprocess.run([sys.executable, "-c", "import mocap.pipeline as p; print(p.__file__)"], env=env, capture_output=True, text=True, check=True,
+                           cwd=out.parent)
     assert where.stdout.startswith(str(view)), f"the view is not the package imported: {where.stdout}"
     command = [sys.executable, "-m", "mocap.pipeline.cli", "run", str(DATA), "-o", str(out), "--no-cache", "-j", str(args.jobs)]
     command += [part for pair in args.set for part in ("--set", pair)] + (["--preview"] if args.preview else [])
-    done = subprocess.run(command, env=env, capture_output=True, text=True)
+    done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=out.parent)
     if done.returncode not in (0, 1):  # 1: some corpus files are refused, as they should be
         raise SystemExit(f"mocap run failed with {done.returncode}: {done.stderr[-2000:]}")
 
@@ -78,6 +89,7 @@ def main() -> int:
     parser.add_argument("new", nargs="?")
     parser.add_argument("-j", "--jobs", type=int, default=2)
     parser.add_argument("--preview", action="store_true")
+    parser.add_argument("--html", action="store_true", help="compare report.html too (the same when the stages' keys are: same config, same versions)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="mocap-same-"))
