@@ -42,7 +42,7 @@ def main() -> int:
         for name, source, target in steps:
             subprocess.run([*cli, name, str(source), "-o", str(target)], check=True, capture_output=True)
         artifacts = decode_artifacts(read_bundle(root / "c.mcb"))
-        motion = artifacts["rig"]
+        motion = artifacts["simulated"]
         config = PreviewConfig()
         rows = range(0, motion.num_frames, config.step)
         print(f"{CLIP.name}: {motion.num_frames} frames, {motion.num_frames * float(motion.frame_time_s):.1f} s; "

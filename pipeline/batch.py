@@ -106,7 +106,7 @@ class BatchResult:
     clips: list[ClipResult]
     inputs: int
     seconds: float
-    stages: Sequence[Stage] = ()  # the pipeline's, for the clips' headline figures
+    stages: Sequence[Stage[Any]] = ()  # the pipeline's, for the clips' headline figures
 
     @property
     def failed(self) -> list[ClipResult]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
+from typing import Any
 
 from .errors import PluginError
 from .formats import Format, Reader, Writer
@@ -45,7 +46,7 @@ def _load(ep: EntryPoint) -> object:
         raise PluginError(f"{_origin(ep)} failed to load: {type(exc).__name__}: {exc}") from None
 
 
-def _validate_stage(ep: EntryPoint, obj: object) -> type[Stage]:
+def _validate_stage(ep: EntryPoint, obj: object) -> type[Stage[Any]]:
     if not (isinstance(obj, type) and issubclass(obj, Stage)):
         raise PluginError(f"{_origin(ep)}: expected a Stage subclass, got {obj!r}")
     for attr in ("name", "version", "Config"):
@@ -92,13 +93,13 @@ def _unique(group: str, kind: str) -> list[EntryPoint]:
 
 
 @functools.cache
-def stages() -> dict[str, type[Stage]]:
+def stages() -> dict[str, type[Stage[Any]]]:
     """Every installed stage by name."""
     found = {ep.name: _validate_stage(ep, _load(ep)) for ep in _unique(STAGE_GROUP, "stage")}
     return dict(sorted(found.items()))
 
 
-def get_stage(name: str) -> type[Stage]:
+def get_stage(name: str) -> type[Stage[Any]]:
     """The stage class called ``name``."""
     available = stages()
     if name not in available:

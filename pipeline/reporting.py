@@ -87,7 +87,7 @@ class Description:
     lines: tuple[str, ...] = ()
 
 
-def headline_of(stages: Sequence[Stage], reports: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+def headline_of(stages: Sequence[Stage[Any]], reports: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
     """The headline values of every stage, in pipeline order, and their texts."""
     values: dict[str, Any] = {}
     texts = []
@@ -99,12 +99,12 @@ def headline_of(stages: Sequence[Stage], reports: Mapping[str, Any]) -> tuple[di
     return values, texts
 
 
-def parts_of(stages: Sequence[Stage], reports: Mapping[str, Any], clip: ClipFiles) -> list[ReportPart]:
+def parts_of(stages: Sequence[Stage[Any]], reports: Mapping[str, Any], clip: ClipFiles) -> list[ReportPart]:
     """Every stage's part of a clip's report.html, in pipeline order."""
     return [stage.report_part(reports, clip) for stage in stages]
 
 
-def columns_of(stages: Sequence[Stage]) -> list[Column]:
+def columns_of(stages: Sequence[Stage[Any]]) -> list[Column]:
     """The index columns the stages declare, in order, each key once."""
     seen: dict[str, Column] = {}
     for stage in stages:

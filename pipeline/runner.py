@@ -26,6 +26,7 @@ from .bundle import atomic_write_bytes
 from .cache import Cache, stage_key
 from .config import Settings
 from .errors import InfrastructureError, MocapError
+from .kinds import check_outputs
 from .names import safe_component, unique_components
 from .registry import get_stage
 from .report_html import clip_page
@@ -175,7 +176,7 @@ class _Outcome:
 
 
 def _run_stage(
-    stage: Stage,
+    stage: Stage[Any],
     settings: Settings,
     cache: Cache,
     available: dict[str, _Lazy],
@@ -207,7 +208,9 @@ def _run_stage(
     def compute() -> dict[str, Any]:
         try:
             inputs = {n: available[n].get() for n in names}
-            return dict(stage.run(inputs, config, run_context))
+            outputs = dict(stage.run(inputs, config, run_context))
+            check_outputs(stage.name, outputs)
+            return outputs
         except _Failure:
             raise
         except MocapError as exc:
@@ -414,7 +417,7 @@ def _run_input_stages(
     return results
 
 
-def write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None, *, stages: Sequence[Stage] = ()) -> None:
+def write_report(folder: Path, result: ClipResult, output_state: Mapping[str, Any] | None = None, *, stages: Sequence[Stage[Any]] = ()) -> None:
     """report.json, and report.html beside it with the ``stages``' parts (read from the clip's
     files, already written in ``folder``). A report that cannot be written adds a warning to
     ``result``; the summary still carries the result."""

@@ -20,12 +20,13 @@ registered under the ``mocap.stages`` entry-point group of its distribution::
     [project.entry-points."mocap.stages"]
     smooth = "my_package.smooth:Smooth"
 
-Artifacts named by the built-in stages: ``file`` (:class:`InputFile`, given to the first stage),
-``clips`` (the import stage's :class:`~mocap.pipeline.artifacts.Clips`, split by the runner into
-one ``source`` motion per clip), ``source`` (the clip as read), ``rig`` (the clip on the 18-bone
-rig, from ``map``; replaced by the simulated motion from ``track``), ``files``
-(:class:`~mocap.pipeline.artifacts.FileSet` from ``export``). Return values must be registered
-artifact types (:func:`~mocap.pipeline.artifacts.register_artifact`), so the cache can store them.
+Artifacts are named (:mod:`~mocap.pipeline.kinds` has the built-in names with their types):
+``file`` (:class:`InputFile`, given to the first stage), ``clips`` (the import stage's clips, split
+by the runner into one ``source`` motion per clip), ``source`` (the clip as read), ``rig`` (the clip
+on the 18-bone rig, from ``map``), ``mapping`` (how it was mapped), ``simulated`` (the rig motion
+the physics made, from ``track``, with ``tracking``, ``trace`` and ``reference``), ``files`` (from
+``export``). Return values must be registered artifact types
+(:func:`~mocap.pipeline.artifacts.register_artifact`), so the cache can store them.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 
@@ -43,6 +44,9 @@ from .assets import Asset
 from .reporting import ClipFiles, Column, Description, Headline, ReportPart
 
 __all__ = ["Stage", "StageContext", "InputFile"]
+
+#: A stage's config type: ``class Smooth(Stage[SmoothConfig])`` types its methods' ``config``.
+ConfigT = TypeVar("ConfigT")
 
 
 @dataclass(frozen=True)
@@ -80,7 +84,7 @@ class StageContext:
         return np.random.default_rng([self.seed, int(self.seed_key[:16] or "0", 16)])
 
 
-class Stage(ABC):
+class Stage(ABC, Generic[ConfigT]):
     """Base class of every pipeline stage (see the module docstring)."""
 
     name: ClassVar[str]
@@ -91,7 +95,7 @@ class Stage(ABC):
     #: index.html's columns for this stage's headline values (:mod:`~mocap.pipeline.reporting`).
     columns: ClassVar[tuple[Column, ...]] = ()
 
-    def inputs_for(self, config: Any, available: Mapping[str, Any]) -> tuple[str, ...]:
+    def inputs_for(self, config: ConfigT, available: Mapping[str, Any]) -> tuple[str, ...]:
         """Names of the artifacts this run reads, among ``available`` (default: ``consumes``).
 
         Stages whose inputs depend on their config (export's ``skeleton``) override this; only the
@@ -99,14 +103,14 @@ class Stage(ABC):
         """
         return tuple(n for n in self.consumes if n in available)
 
-    def assets(self, config: Any) -> Mapping[str, Asset]:
+    def assets(self, config: ConfigT) -> Mapping[str, Asset]:
         """Every file this run reads besides its input artifacts, by the setting that names it
         (``{"stages.track.rig": Path("myrig.toml")}``; packaged presets too). Their content hashes
         enter the cache key (:mod:`~mocap.pipeline.assets`), so an edited file is recomputed.
         Default: none."""
         return {}
 
-    def prepare(self, config: Any) -> None:  # noqa: B027 (an optional hook: most stages share nothing)
+    def prepare(self, config: ConfigT) -> None:  # noqa: B027 (an optional hook: most stages share nothing)
         """Load what every clip of a batch shares (export's target character), once per process,
         before its clips run: each clip runs in a forked child (:mod:`~mocap.pipeline.isolation`),
         which inherits what the process holds. A stage keeps it in a per-process memo that ``run``
@@ -129,7 +133,7 @@ class Stage(ABC):
         ``--save-mapping``). Default: nothing."""
         return None
 
-    def fingerprint(self, config: Any, context: StageContext) -> Mapping[str, str]:
+    def fingerprint(self, config: ConfigT, context: StageContext) -> Mapping[str, str]:
         """Extra facts that change this stage's output and so belong in its cache key (default none).
 
         The import stage gives its reader's name and version; export its writers' and the clip name.
@@ -137,5 +141,5 @@ class Stage(ABC):
         return {}
 
     @abstractmethod
-    def run(self, inputs: Mapping[str, Any], config: Any, context: StageContext) -> Mapping[str, Any]:
+    def run(self, inputs: Mapping[str, Any], config: ConfigT, context: StageContext) -> Mapping[str, Any]:
         """Compute this stage's outputs (named artifacts) from its inputs."""

@@ -14,6 +14,8 @@ from mocap.pipeline.artifacts import FileSet
 from mocap.pipeline.assets import Asset
 from mocap.pipeline.errors import ConfigError, MocapError, PluginError
 from mocap.pipeline.formats import WriteOptions
+from mocap.pipeline.kinds import FILES, MAPPING, RIG, SIMULATED, SOURCE
+from mocap.pipeline.motion import Motion
 from mocap.pipeline.registry import get_format, writer_for
 from mocap.pipeline.stage import Stage, StageContext
 
@@ -67,23 +69,26 @@ class ExportConfig:
                 raise ConfigError(f"stages.export.formats: {exc}") from None
 
 
-class ExportStage(Stage):
+class ExportStage(Stage[ExportConfig]):
     """Write the clip as files named ``<clip>.<ext>``."""
 
     name = "export"
-    version = "1"
-    consumes = ("rig", "source", "mapping")
-    produces = ("files",)
+    version = "2"  # 2: the simulated motion is read as "simulated", the mapped one as "rig"
+    consumes = (SIMULATED.name, RIG.name, SOURCE.name, MAPPING.name)
+    produces = (FILES.name,)
     Config = ExportConfig
 
     def inputs_for(self, config: ExportConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
+        """The rig motion (the simulated one when the physics ran, else the mapped one), with what
+        ``skeleton`` needs besides."""
+        motion = SIMULATED.name if SIMULATED.name in available else RIG.name
         if config.skeleton == "target":
-            return ("rig", "mapping")
-        if config.skeleton == "rig" and "rig" in available:
-            return ("rig",)
-        if config.skeleton == "source" and "rig" in available and "mapping" in available:
-            return ("rig", "source", "mapping")
-        return ("source",)
+            return (motion, MAPPING.name)
+        if config.skeleton == "rig" and motion in available:
+            return (motion,)
+        if config.skeleton == "source" and motion in available and MAPPING.name in available:
+            return (motion, SOURCE.name, MAPPING.name)
+        return (SOURCE.name,)
 
     def prepare(self, config: ExportConfig) -> None:
         """Read and map the target character, once per process: a batch's clips share it. (It is
@@ -105,12 +110,14 @@ class ExportStage(Stage):
         return {"writers": writers, "clip": context.clip}
 
     def run(self, inputs: Mapping[str, Any], config: ExportConfig, context: StageContext) -> Mapping[str, Any]:
-        if config.skeleton == "target":
-            motion = _onto_target(inputs["rig"], Path(config.target), inputs["mapping"].data, config)
-        elif "mapping" in inputs:
-            motion = _back_onto_source(inputs["rig"], inputs["source"], inputs["mapping"].data)
+        rig = SIMULATED.get(inputs) or RIG.get(inputs)
+        mapping = MAPPING.get(inputs)
+        if config.skeleton == "target" and rig is not None and mapping is not None:
+            motion = _onto_target(rig, Path(config.target), mapping.data, config)
+        elif rig is not None and mapping is not None:
+            motion = _back_onto_source(rig, SOURCE.of(inputs), mapping.data)
         else:
-            motion = inputs["rig"] if "rig" in inputs else inputs["source"]
+            motion = rig if rig is not None else SOURCE.of(inputs)
         if config.root_motion == "in_place" and config.skeleton != "target":
             motion = _in_place(motion)
         options = WriteOptions(units=config.units, up_axis=config.up_axis)
@@ -121,24 +128,24 @@ class ExportStage(Stage):
                 target = Path(tmp) / f"{context.clip}{fmt.extensions[0]}"
                 for written in write(motion, target, options, context.warn):
                     files[written.name] = written.read_bytes()
-        return {"files": FileSet(files)}
+        return {FILES.name: FileSet(files)}
 
 
-def _onto_target(rig_motion: Any, path: Path, report: Mapping[str, Any], config: ExportConfig) -> Any:
+def _onto_target(rig_motion: Motion, path: Path, report: Mapping[str, Any], config: ExportConfig) -> Motion:
     """The rig motion on the target character (read and mapped once per process)."""
     from mocap.stages.map import load_character, onto_character
 
     return onto_character(rig_motion, load_character(path, str(report.get("rig", "paper18"))), root_motion=config.root_motion, hands=config.hands)
 
 
-def _in_place(motion: Any) -> Any:
+def _in_place(motion: Motion) -> Motion:
     """The motion with its root joint's horizontal travel removed (it stays where it starts)."""
     root = np.array(motion.root_translation_m)
     root[:, [0, 2]] = root[:1, [0, 2]]
     return motion.replace(root_translation_m=root)
 
 
-def _back_onto_source(rig_motion: Any, source: Any, report: Mapping[str, Any]) -> Any:
+def _back_onto_source(rig_motion: Motion, source: Motion, report: Mapping[str, Any]) -> Motion:
     """The rig motion put back onto the source skeleton, frames aligned as the map stage left them."""
     from mocap.pipeline.rig import load_rig
     from mocap.stages.map import Reference, mapping_from_report, to_source

@@ -9,6 +9,7 @@ from typing import Any, Literal
 from mocap.pipeline.artifacts import Clips
 from mocap.pipeline.errors import ConfigError, InputError, MotionError
 from mocap.pipeline.formats import ReadOptions
+from mocap.pipeline.kinds import CLIPS, FILE
 from mocap.pipeline.registry import format_for_path, reader_for
 from mocap.pipeline.stage import Stage, StageContext
 
@@ -39,13 +40,13 @@ class ImportConfig:
             raise ConfigError(f"stages.import.units: expected a positive number of meters per unit, got {self.units!r}")
 
 
-class ImportStage(Stage):
+class ImportStage(Stage[ImportConfig]):
     """Read the input file into one clip per take."""
 
     name = "import"
     version = "1"
-    consumes = ("file",)
-    produces = ("clips",)
+    consumes = (FILE.name,)
+    produces = (CLIPS.name,)
     Config = ImportConfig
 
     def fingerprint(self, config: ImportConfig, context: StageContext) -> Mapping[str, str]:
@@ -53,7 +54,7 @@ class ImportStage(Stage):
         return {"reader": f"{fmt.name}@{fmt.version}", "file_name": context.input_path.name}
 
     def run(self, inputs: Mapping[str, Any], config: ImportConfig, context: StageContext) -> Mapping[str, Any]:
-        path = inputs["file"].path
+        path = FILE.of(inputs).path
         read = reader_for(path)
         options = ReadOptions(units=config.units, up_axis=config.up_axis, fps=config.fps or None, mesh=config.mesh)
         try:
@@ -62,4 +63,4 @@ class ImportStage(Stage):
             raise InputError(path, str(exc)) from None
         if not clips:
             raise InputError(path, "holds no clip")
-        return {"clips": Clips(tuple(clips))}
+        return {CLIPS.name: Clips(tuple(clips))}

@@ -23,6 +23,7 @@ from mocap.pipeline.artifacts import Report
 from mocap.pipeline.assets import Asset, packaged
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, MocapError, StageError
+from mocap.pipeline.kinds import MAPPING, RIG, SOURCE
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.reporting import ClipFiles, Description, Headline, ReportPart
 from mocap.pipeline.rig import load_rig, rig_assets
@@ -111,13 +112,13 @@ def detect_mapping(skeleton: Skeleton, config: MapConfig = MapConfig(), *, point
         raise exc.with_hint(nearest_preset_hint(skeleton)) from None
 
 
-class MapStage(Stage):
+class MapStage(Stage[MapConfig]):
     """Map the clip onto the 18-bone rig."""
 
     name = "map"
     version = "3"  # 2: a standing frame of the clip, not the zero pose, as the reference; 3: the untwist keeps a limb's twist from frame to frame
-    consumes = ("source",)
-    produces = ("rig", "mapping")
+    consumes = (SOURCE.name,)
+    produces = (RIG.name, MAPPING.name)
     Config = MapConfig
 
     def describe(self, motion: Motion, *, save_to: Path | None = None) -> Description:
@@ -141,7 +142,7 @@ class MapStage(Stage):
         return found
 
     def run(self, inputs: MappingABC[str, Any], config: MapConfig, context: StageContext) -> MappingABC[str, Any]:
-        source: Motion = inputs["source"]
+        source = SOURCE.of(inputs)
         whole = source_pose(source)
         dropped = leading_reference_frames(whole.points) if config.drop_reference_pose else 0
         pose = whole.frames(dropped)
@@ -174,7 +175,7 @@ class MapStage(Stage):
         for bone, count in result.clamped_frames.items():
             if count > 0.2 * source.num_frames:
                 context.warn(f"map: {bone} was outside its joint limits on {count} of {source.num_frames} frames (clamped)")
-        return {"rig": result.motion, "mapping": Report(report)}
+        return {RIG.name: result.motion, MAPPING.name: Report(report)}
 
 
 def _tips(skeleton: Skeleton) -> np.ndarray:

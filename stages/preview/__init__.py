@@ -35,7 +35,7 @@ from mocap.pipeline.artifacts import FileSet
 from mocap.pipeline.assets import Asset
 from mocap.pipeline.conventions import RIG_BONES
 from mocap.pipeline.errors import ConfigError, MocapError, StageError
-from mocap.pipeline.motion import Motion
+from mocap.pipeline.kinds import FILES, REFERENCE, RIG, SIMULATED, SOURCE, TRACE, TRACKING
 from mocap.pipeline.reporting import ClipFiles, ReportPart
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.stage import Stage, StageContext
@@ -129,13 +129,13 @@ def _evenly(count: int, total: int) -> list[int]:
     return sorted({int(round(x)) for x in np.linspace(0, total - 1, min(count, total))})
 
 
-class PreviewStage(Stage):
+class PreviewStage(Stage[PreviewConfig]):
     """Render the rig character's motion: frames, a contact sheet, a GIF and the report's series."""
 
     name = "preview"
-    version = "1"
-    consumes = ("rig", "source", "reference", "trace", "tracking", "files")
-    produces = ("files",)
+    version = "2"  # 2: the simulated motion is read as "simulated", the mapped one as "rig"
+    consumes = (SIMULATED.name, RIG.name, SOURCE.name, REFERENCE.name, TRACE.name, TRACKING.name, FILES.name)
+    produces = (FILES.name,)
     Config = PreviewConfig
 
     def report_part(self, reports: Mapping[str, Any], clip: ClipFiles) -> ReportPart:
@@ -144,8 +144,10 @@ class PreviewStage(Stage):
         return report_part(clip)
 
     def inputs_for(self, config: PreviewConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
-        motion = "rig" if "rig" in available else "source"  # source: a clip already on the rig (the demo walk)
-        extras = [n for n in ("reference", "trace", "tracking", "files") if n in available and (n != "reference" or (config.ghost and config.body == "rig"))]
+        # The simulated motion, else the mapped one, else the clip as read (the demo walk is on the rig already).
+        motion = next((k.name for k in (SIMULATED, RIG) if k.name in available), SOURCE.name)
+        extras = [k.name for k in (REFERENCE, TRACE, TRACKING, FILES)
+                  if k.name in available and (k is not REFERENCE or (config.ghost and config.body == "rig"))]
         return (motion, *extras) if motion in available else ()
 
     def assets(self, config: PreviewConfig) -> Mapping[str, Asset]:
@@ -173,15 +175,16 @@ class PreviewStage(Stage):
         from .scene import Camera, camera_path, motion_qpos, open_scene
         from .timeline import level_at, timeline
 
-        motion: Motion = inputs["rig"] if "rig" in inputs else inputs["source"]
+        motion = SIMULATED.get(inputs) or RIG.get(inputs) or SOURCE.of(inputs)
         if tuple(motion.skeleton.names) != RIG_BONES:
             raise StageError(f"preview: expected a motion on the 18-bone rig (bones {list(RIG_BONES)[:3]}...), got joints "
                              f"{list(motion.skeleton.names)[:3]}...; put a map stage before preview")
-        reference: Motion | None = inputs.get("reference")
+        reference = REFERENCE.get(inputs)
         if reference is not None and reference.num_frames != motion.num_frames:
             reference = None
-        trace = inputs.get("trace")
-        tracking = inputs["tracking"].data if "tracking" in inputs else None
+        trace = TRACE.get(inputs)
+        tracked = TRACKING.get(inputs)
+        tracking = tracked.data if tracked is not None else None
         clip = context.clip
         fps = 1.0 / float(motion.frame_time_s)
         rows = list(range(0, motion.num_frames, config.step))
@@ -201,7 +204,8 @@ class PreviewStage(Stage):
             dressed, hips = bone_poses(skin, on_character), joint_path(on_character, character.pelvis)
             size = max(1.0, float(np.ptp(skin.vertices[:, 2])) / _RIG_HEIGHT_M)  # a taller character: the camera steps back
             camera = replace(camera, distance_m=camera.distance_m * size)
-        files: dict[str, bytes] = dict(inputs["files"].files) if "files" in inputs else {}
+        written = FILES.get(inputs)
+        files: dict[str, bytes] = dict(written.files) if written is not None else {}
         picks = [rows[i] for i in _evenly(config.contact_sheet, len(rows))]
         gif_stride = max(1, -(-len(rows) // config.gif_max_frames))  # rendered frames per GIF frame
         gif_rows = set(rows[::gif_stride])
@@ -247,5 +251,5 @@ class PreviewStage(Stage):
         series = timeline(motion, reference, trace, tracking)
         series["rendered_frames"] = rows
         files["preview/timeline.json"] = json.dumps(series, separators=(",", ":")).encode("utf-8")
-        return {"files": FileSet(files)}
+        return {FILES.name: FileSet(files)}
 

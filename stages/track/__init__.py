@@ -31,6 +31,7 @@ from mocap.pipeline.artifacts import Report, Trace
 from mocap.pipeline.assets import Asset, asset_digest, packaged
 from mocap.pipeline.conventions import RIG_BONES, SEGMENTS
 from mocap.pipeline.errors import ConfigError, StageError
+from mocap.pipeline.kinds import REFERENCE, RIG, SIMULATED, SOURCE, TRACE, TRACKING
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.reporting import ClipFiles, Headline, ReportPart
 from mocap.pipeline.rig import load_rig, rig_assets
@@ -235,13 +236,13 @@ def mujoco_version() -> str:
 _MIN_RETRY_TIMESTEP = 0.001
 
 
-class TrackStage(Stage):
+class TrackStage(Stage[TrackConfig]):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
     name = "track"
-    version = "6"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure; 5: stance-leg support, thrown bodies, capped jumps, assist parts; 6: the assist torque, velocity signal at 0.9 m/s
-    consumes = ("rig", "source")
-    produces = ("rig", "tracking", "trace", "reference")
+    version = "7"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure; 5: stance-leg support, thrown bodies, capped jumps, assist parts; 6: the assist torque, velocity signal at 0.9 m/s; 7: the simulated motion is the artifact "simulated", no longer a second "rig"
+    consumes = (RIG.name, SOURCE.name)
+    produces = (SIMULATED.name, TRACKING.name, TRACE.name, REFERENCE.name)
     Config = TrackConfig
     columns = reporting.COLUMNS
 
@@ -252,7 +253,7 @@ class TrackStage(Stage):
         return reporting.report_part(reports)
 
     def inputs_for(self, config: TrackConfig, available: Mapping[str, Any]) -> tuple[str, ...]:
-        return ("rig",) if "rig" in available else ("source",)
+        return (RIG.name,) if RIG.name in available else (SOURCE.name,)
 
     def assets(self, config: TrackConfig) -> Mapping[str, Asset]:
         """The rig and the four falling references."""
@@ -268,7 +269,7 @@ class TrackStage(Stage):
         from .reference import MAX_JOINT_SPEED_RAD_S, build_reference
         from .simulate import Assist, Grip, Levels, Thrown, Unstable, simulate
 
-        motion: Motion = inputs["rig"] if "rig" in inputs else inputs["source"]
+        motion = RIG.get(inputs) or SOURCE.of(inputs)
         rig = load_rig(config.rig)
         falls = fall_assets(config.falls)
         perturbations = [*config.perturbations, *_random_perturbations(config, motion)]
@@ -331,7 +332,7 @@ class TrackStage(Stage):
             columns={"ground_contact": character.bones},
         )
         # The motion that was tracked, kept for the preview's ghost and plots (without its mesh).
-        return {"rig": simulated, "tracking": Report(report), "trace": trace, "reference": dataclasses.replace(motion, mesh=None)}
+        return {SIMULATED.name: simulated, TRACKING.name: Report(report), TRACE.name: trace, REFERENCE.name: dataclasses.replace(motion, mesh=None)}
 
 
 def _tracking_report(character: Any, reference: Any, result: Any, timestep: float, config: TrackConfig, wall: float) -> dict[str, Any]:

@@ -38,7 +38,7 @@ def run_track(motion, **settings):  # type: ignore[no-untyped-def]
     config = build_config(TrackConfig, settings, "stages.track")
     warnings: list[str] = []
     out = TrackStage().run({"source": motion}, config, StageContext(clip="walk", input_path=WALK, warn=warnings.append))
-    return out["rig"], dict(out["tracking"].data), warnings
+    return out["simulated"], dict(out["tracking"].data), warnings
 
 
 def test_character_is_the_rig() -> None:
