@@ -46,8 +46,9 @@ $(VENV)/.test: $(VENV)/.base Makefile
 
 # Lint: ruff (the rule set in pyproject.toml) and mypy, strict on pipeline/, on a view of the
 # package as installed (build/typecheck/mocap: symlinks to the top-level folders the package
-# maps; the editable install's import hook is invisible to static checkers).
-$(VENV)/.lint: $(VENV)/.base
+# maps; the editable install's import hook is invisible to static checkers). In the tests'
+# environment: numpy's type stubs differ between 1.26 (which bpy pins) and 2.
+$(VENV)/.lint: $(VENV)/.test
 	$(PY) -m pip install --quiet -e ".[lint]"
 	@touch $@
 
