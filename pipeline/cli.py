@@ -103,7 +103,7 @@ def _with_target(args: argparse.Namespace) -> None:
     """``--target`` and ``--in-place`` as overrides of ``[stages.export]`` (the path made absolute, so
     workers and farm tasks see the same file)."""
     if getattr(args, "target", None) is not None:
-        target = json.dumps(str(args.target.resolve()))
+        target = json.dumps(str(args.target.absolute()))  # as the user names it (a link is not resolved), from anywhere
         args.overrides = [*args.overrides, 'stages.export.skeleton="target"', f"stages.export.target={target}",
                           'stages.preview.body="target"', f"stages.preview.target={target}"]
     if getattr(args, "in_place", False):
