@@ -261,14 +261,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
-def _ancestors(parents: tuple[int, ...], joint: int) -> set[int]:
-    out = set()
-    while parents[joint] >= 0:
-        joint = parents[joint]
-        out.add(joint)
-    return out
-
-
 def _subtree(parents: tuple[int, ...], joint: int) -> set[int]:
     """``joint`` and every joint below it (parents come first)."""
     out = {joint}
