@@ -14,10 +14,11 @@ from mocap.pipeline.artifacts import FileSet
 from mocap.pipeline.assets import Asset
 from mocap.pipeline.errors import ConfigError, MocapError, PluginError
 from mocap.pipeline.formats import WriteOptions
-from mocap.pipeline.kinds import FILES, MAPPING, RIG, SIMULATED, SOURCE
+from mocap.pipeline.kinds import FILES, RIG, SIMULATED, SOURCE
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.registry import get_format, writer_for
 from mocap.pipeline.stage import Stage, StageContext
+from mocap.stages.handoffs import CLIP_MAPPING, ClipMapping
 
 __all__ = ["ExportStage"]
 
@@ -73,8 +74,8 @@ class ExportStage(Stage[ExportConfig]):
     """Write the clip as files named ``<clip>.<ext>``."""
 
     name = "export"
-    version = "2"  # 2: the simulated motion is read as "simulated", the mapped one as "rig"
-    consumes = (SIMULATED.name, RIG.name, SOURCE.name, MAPPING.name)
+    version = "3"  # 2: the simulated motion is read as "simulated", the mapped one as "rig"; 3: the map stage's typed clip_mapping, not its report
+    consumes = (SIMULATED.name, RIG.name, SOURCE.name, CLIP_MAPPING.name)
     produces = (FILES.name,)
     Config = ExportConfig
 
@@ -83,11 +84,11 @@ class ExportStage(Stage[ExportConfig]):
         ``skeleton`` needs besides."""
         motion = SIMULATED.name if SIMULATED.name in available else RIG.name
         if config.skeleton == "target":
-            return (motion, MAPPING.name)
+            return (motion, CLIP_MAPPING.name)
         if config.skeleton == "rig" and motion in available:
             return (motion,)
-        if config.skeleton == "source" and motion in available and MAPPING.name in available:
-            return (motion, SOURCE.name, MAPPING.name)
+        if config.skeleton == "source" and motion in available and CLIP_MAPPING.name in available:
+            return (motion, SOURCE.name, CLIP_MAPPING.name)
         return (SOURCE.name,)
 
     def prepare(self, config: ExportConfig) -> None:
@@ -111,11 +112,11 @@ class ExportStage(Stage[ExportConfig]):
 
     def run(self, inputs: Mapping[str, Any], config: ExportConfig, context: StageContext) -> Mapping[str, Any]:
         rig = SIMULATED.get(inputs) or RIG.get(inputs)
-        mapping = MAPPING.get(inputs)
+        mapping = CLIP_MAPPING.get(inputs)
         if config.skeleton == "target" and rig is not None and mapping is not None:
-            motion = _onto_target(rig, Path(config.target), mapping.data, config)
+            motion = _onto_target(rig, Path(config.target), mapping, config)
         elif rig is not None and mapping is not None:
-            motion = _back_onto_source(rig, SOURCE.of(inputs), mapping.data)
+            motion = _back_onto_source(rig, SOURCE.of(inputs), mapping)
         else:
             motion = rig if rig is not None else SOURCE.of(inputs)
         if config.root_motion == "in_place" and config.skeleton != "target":
@@ -131,11 +132,11 @@ class ExportStage(Stage[ExportConfig]):
         return {FILES.name: FileSet(files)}
 
 
-def _onto_target(rig_motion: Motion, path: Path, report: Mapping[str, Any], config: ExportConfig) -> Motion:
+def _onto_target(rig_motion: Motion, path: Path, mapping: ClipMapping, config: ExportConfig) -> Motion:
     """The rig motion on the target character (read and mapped once per process)."""
     from mocap.stages.map import load_character, onto_character
 
-    return onto_character(rig_motion, load_character(path, str(report.get("rig", "paper18"))), root_motion=config.root_motion, hands=config.hands)
+    return onto_character(rig_motion, load_character(path, mapping.rig), root_motion=config.root_motion, hands=config.hands)
 
 
 def _in_place(motion: Motion) -> Motion:
@@ -145,15 +146,12 @@ def _in_place(motion: Motion) -> Motion:
     return motion.replace(root_translation_m=root)
 
 
-def _back_onto_source(rig_motion: Motion, source: Motion, report: Mapping[str, Any]) -> Motion:
+def _back_onto_source(rig_motion: Motion, source: Motion, mapping: ClipMapping) -> Motion:
     """The rig motion put back onto the source skeleton, frames aligned as the map stage left them."""
     from mocap.pipeline.rig import load_rig
-    from mocap.stages.map import Reference, mapping_from_report, to_source
+    from mocap.stages.map import to_source
 
-    dropped = int(report.get("dropped_leading_frames", 0))
-    if dropped:
-        source = source.frames(dropped)
-    mapping = mapping_from_report(report, source.skeleton)
-    reference = Reference.from_json(report["reference"]) if "reference" in report else None
-    return to_source(rig_motion, source, mapping, load_rig(report.get("rig", "paper18")), scale_to_source=report.get("scale_mode") == "source",
-                     reference=reference)
+    if mapping.dropped_leading_frames:
+        source = source.frames(mapping.dropped_leading_frames)
+    return to_source(rig_motion, source, mapping.for_skeleton(source.skeleton), load_rig(mapping.rig), scale_to_source=mapping.scale_to_source,
+                     reference=mapping.reference)

@@ -7,7 +7,8 @@ the refusal of non-humanoids), :mod:`.reference` (the clip's world pose and stan
 :mod:`.aims`, :mod:`.legs`, :mod:`.projection` and :mod:`.feet`), :mod:`.measures` (how faithful
 the result is), :mod:`.back` (a rig motion back onto the source), :mod:`.character` (the user's
 own character, read and mapped), :mod:`.onto` and :mod:`.stance` (a rig motion on it, its feet
-kept planted). Consumes ``source``, produces ``rig`` and the ``mapping`` report. ``README.md`` beside this file lists the gotchas.
+kept planted). Consumes ``source``, produces ``rig``, the ``mapping`` report and the typed ``clip_mapping``
+(:class:`mocap.stages.handoffs.ClipMapping`) the export stage reads. ``README.md`` beside this file lists the gotchas.
 """
 
 from __future__ import annotations
@@ -21,14 +22,14 @@ import numpy as np
 
 from mocap.pipeline.artifacts import Report
 from mocap.pipeline.assets import Asset, packaged
-from mocap.pipeline.conventions import RIG_BONES
-from mocap.pipeline.errors import ConfigError, MocapError, StageError
+from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.kinds import MAPPING, RIG, SOURCE
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.reporting import ClipFiles, Description, Headline, ReportPart
 from mocap.pipeline.rig import load_rig, rig_assets
 from mocap.pipeline.skeleton import Skeleton
 from mocap.pipeline.stage import Stage, StageContext
+from mocap.stages.handoffs import CLIP_MAPPING, ClipMapping
 
 from . import reporting
 from .back import to_source
@@ -37,7 +38,6 @@ from .geometry import bone_segments
 from .mapping import (
     Mapping,
     best_preset,
-    finish,
     load_preset,
     mapping_toml,
     nearest_preset_hint,
@@ -57,7 +57,7 @@ from .retarget import retarget
 from .topology import NotHumanoid, map_by_topology
 
 __all__ = [
-    "Character", "MapConfig", "MapStage", "Mapping", "Reference", "detect_mapping", "load_character", "mapping_from_report", "mapping_toml",
+    "Character", "MapConfig", "MapStage", "Mapping", "Reference", "detect_mapping", "load_character", "mapping_toml",
     "onto_character", "preset_names", "to_source",
 ]
 
@@ -116,9 +116,10 @@ class MapStage(Stage[MapConfig]):
     """Map the clip onto the 18-bone rig."""
 
     name = "map"
-    version = "3"  # 2: a standing frame of the clip, not the zero pose, as the reference; 3: the untwist keeps a limb's twist from frame to frame
+    version = "4"  # 2: a standing frame of the clip, not the zero pose, as the reference; 3: the untwist keeps a limb's twist from frame to frame;
+    # 4: the typed clip_mapping for the export stage, and only the reference's frame in the report
     consumes = (SOURCE.name,)
-    produces = (RIG.name, MAPPING.name)
+    produces = (RIG.name, MAPPING.name, CLIP_MAPPING.name)
     Config = MapConfig
 
     def describe(self, motion: Motion, *, save_to: Path | None = None) -> Description:
@@ -164,7 +165,7 @@ class MapStage(Stage[MapConfig]):
             "unmapped": [names[j] for j in mapping.unmapped],
             "clamped_frames": result.clamped_frames,
             "dropped_leading_frames": dropped,
-            "reference": reference.to_json(),
+            "reference": {"frame": reference.frame, "held": reference.held},
             "rig": config.rig,
             "scale_mode": config.scale,
             "scale": round(result.scale, 6),
@@ -175,19 +176,12 @@ class MapStage(Stage[MapConfig]):
         for bone, count in result.clamped_frames.items():
             if count > 0.2 * source.num_frames:
                 context.warn(f"map: {bone} was outside its joint limits on {count} of {source.num_frames} frames (clamped)")
-        return {RIG.name: result.motion, MAPPING.name: Report(report)}
+        handoff = ClipMapping(mapping=mapping, joint_names=source.skeleton.names, reference=reference, dropped_leading_frames=dropped, rig=config.rig,
+                              scale_to_source=config.scale == "source")
+        return {RIG.name: result.motion, MAPPING.name: Report(report), CLIP_MAPPING.name: handoff}
 
 
 def _tips(skeleton: Skeleton) -> np.ndarray:
     """Indices of the skeleton's tips among its points: childless joints, then its end sites."""
     leaves = [j for j in range(skeleton.num_joints) if not skeleton.children(j) and j not in skeleton.end_site_parents]
     return np.array(leaves + [skeleton.num_joints + i for i in range(len(skeleton.end_site_parents))], dtype=np.intp)
-
-
-def mapping_from_report(report: MappingABC[str, Any], skeleton: Skeleton) -> Mapping:
-    """The :class:`Mapping` a map stage's report describes, on the source skeleton."""
-    try:
-        chains = {bone: tuple(skeleton.index(n) for n in report["mapped"].get(bone, [])) for bone in RIG_BONES}
-    except (KeyError, MocapError) as exc:
-        raise StageError(f"export: the mapping report does not fit the source skeleton ({exc})") from None
-    return finish(str(report["preset"]), float(report["confidence"]), chains, skeleton)

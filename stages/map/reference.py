@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numba import njit
@@ -160,18 +159,6 @@ class Reference:
     leg_m: float
     points: np.ndarray
     held: bool = False
-
-    def to_json(self) -> dict[str, object]:
-        return {"frame": self.frame, "pelvis": np.round(self.pelvis, 12).tolist(),
-                "feet": {side: np.round(v, 12).tolist() for side, v in self.feet.items()}, "leg_m": round(self.leg_m, 12),
-                "points": np.round(self.points, 9).tolist(), "held": self.held}
-
-    @staticmethod
-    def from_json(data: dict[str, Any]) -> Reference:
-        return Reference(frame=int(data["frame"]), pelvis=np.array(data["pelvis"], dtype=np.float64),  # type: ignore[arg-type]
-                         feet={str(k): np.array(v, dtype=np.float64) for k, v in dict(data["feet"]).items()},  # type: ignore[call-overload]
-                         leg_m=float(data["leg_m"]), points=np.array(data["points"], dtype=np.float64).reshape(-1, 3),  # type: ignore[arg-type]
-                         held=bool(data.get("held", False)))
 
 
 def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, frame_time_s: float, segments: Segments | None = None) -> Reference:
