@@ -36,7 +36,7 @@ td,th{padding:3px 10px 3px 0;text-align:left;vertical-align:top}
 th{font-weight:600;color:#555}
 td.num,th.num{text-align:right}
 .badge{display:inline-block;padding:1px 8px;border-radius:10px;font-size:12px;font-weight:600;color:#fff}
-.ok{background:#4c9a4e}.failed{background:#c9443b}.fall{background:#d07a28}.none{background:#888}
+.ok{background:#4c9a4e}.failed{background:#c9443b}.warn{background:#d07a28}.none{background:#888}
 .reason{background:#fdecea;border-left:4px solid #c9443b;padding:8px 12px;font-family:ui-monospace,monospace}
 .media img{max-width:100%;border-radius:4px;margin:0 12px 8px 0;vertical-align:top}
 .plots svg{display:block;margin:0 0 10px}

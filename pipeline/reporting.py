@@ -63,7 +63,8 @@ class ReportPart:
     """One stage's part of a clip's ``report.html`` (HTML fragments, escaped by the stage).
 
     Attributes:
-        badges: beside the clip's status at the top.
+        badges: beside the clip's status at the top; ``<span class="badge TONE">`` with TONE one
+            of the page's ``ok`` (green), ``failed`` (red), ``warn`` (amber) or ``none`` (grey).
         media: sections at the top of the page (images, plots).
         facts: ``(label, HTML)`` rows of the metrics table.
         sections: sections after the metrics table.

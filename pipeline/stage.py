@@ -23,9 +23,8 @@ registered under the ``mocap.stages`` entry-point group of its distribution::
 Artifacts are named (:mod:`~mocap.pipeline.kinds` has the built-in names with their types):
 ``file`` (:class:`InputFile`, given to the first stage), ``clips`` (the import stage's clips, split
 by the runner into one ``source`` motion per clip), ``source`` (the clip as read), ``rig`` (the clip
-on the 18-bone rig, from ``map``), ``mapping`` (its report of how it was mapped; the typed
-``clip_mapping`` the export stage reads is the map stage's own kind, in
-:mod:`mocap.stages.handoffs`), ``simulated`` (the rig motion
+on the 18-bone rig, from ``map``), ``mapping`` (its report of how it was mapped; the map stage
+also hands the export stage a typed ``clip_mapping`` of its own kind), ``simulated`` (the rig motion
 the physics made, from ``track``, with ``tracking``, ``trace`` and ``reference``), ``files`` (from
 ``export``). Return values must be registered artifact types
 (:func:`~mocap.pipeline.artifacts.register_artifact`), so the cache can store them.

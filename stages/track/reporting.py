@@ -46,7 +46,7 @@ def report_part(reports: Mapping[str, Any]) -> ReportPart:
     if not tracking:
         return ReportPart()
     fall = tracking.get("fall")
-    badge = f'<span class="badge fall">fall: {escape(fall["direction"])} at {fall["t"]:.2f} s</span>' if fall else '<span class="badge none">no fall</span>'
+    badge = f'<span class="badge warn">fall: {escape(fall["direction"])} at {fall["t"]:.2f} s</span>' if fall else '<span class="badge none">no fall</span>'
     mpjpe = tracking.get("mpjpe_m") or {}
     assist = tracking.get("root_assist") or {}
     facts = (
