@@ -26,7 +26,7 @@ __all__ = [
     "dot", "cross", "add", "sub", "scale", "norm", "unit", "angle",
     "qmul", "qconj", "qrot", "qnormalize", "q_from_axis_angle", "q_to_m", "m_to_q",
     "mv", "mtv", "mm", "mtm", "axes_frame",
-    "euler_split", "joint_spec", "joint_angles", "compose_angles", "forward_kinematics_kernel", "end_sites_kernel",
+    "euler_split", "joint_spec", "joint_angles", "compose_angles", "forward_kinematics_kernel", "end_sites_kernel", "world_points_kernel",
 ]
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False}
@@ -343,3 +343,30 @@ def end_sites_kernel(world_pos, world_rot, site_parents, site_offsets, out):  # 
             v = add((world_pos[f, p, 0], world_pos[f, p, 1], world_pos[f, p, 2]), qrot(q, (site_offsets[e, 0], site_offsets[e, 1], site_offsets[e, 2])))
             for c in range(3):
                 out[f, e, c] = v[c]
+
+
+@njit(**_JIT)
+def world_points_kernel(parents, local_rot, local_pos, site_parents, site_offsets, points, world_rot):  # type: ignore[no-untyped-def]
+    """:func:`forward_kinematics_kernel` and :func:`end_sites_kernel` in one pass: world joint
+    positions then end sites into ``points`` ``(F, J + E, 3)``, world rotations into
+    ``world_rot`` ``(F, J, 4)``."""
+    frames, joints = local_rot.shape[0], local_rot.shape[1]
+    for f in range(frames):
+        for j in range(joints):
+            q = (local_rot[f, j, 0], local_rot[f, j, 1], local_rot[f, j, 2], local_rot[f, j, 3])
+            t = (local_pos[f, j, 0], local_pos[f, j, 1], local_pos[f, j, 2])
+            p = parents[j]
+            if p >= 0:
+                pq = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
+                t = add((points[f, p, 0], points[f, p, 1], points[f, p, 2]), qrot(pq, t))
+                q = qmul(pq, q)
+            for c in range(4):
+                world_rot[f, j, c] = q[c]
+            for c in range(3):
+                points[f, j, c] = t[c]
+        for e in range(site_parents.shape[0]):
+            p = site_parents[e]
+            q = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
+            v = add((points[f, p, 0], points[f, p, 1], points[f, p, 2]), qrot(q, (site_offsets[e, 0], site_offsets[e, 1], site_offsets[e, 2])))
+            for c in range(3):
+                points[f, joints + e, c] = v[c]

@@ -44,13 +44,19 @@ def world_positions(motion: Motion) -> FloatArray:
 
 
 def world_points(motion: Motion) -> tuple[FloatArray, FloatArray]:
-    """World points ``(F, J + E, 3)`` (joints then end sites) and joint rotations ``(F, J, 4)``."""
-    pos, wrot = forward_kinematics(motion)
+    """World points ``(F, J + E, 3)`` (joints then end sites) and joint rotations ``(F, J, 4)``,
+    in one compiled pass."""
+    from .kernels import world_points_kernel
+
     skeleton = motion.skeleton
-    points = np.empty((pos.shape[0], skeleton.num_joints + len(skeleton.end_site_parents), 3))
-    points[:, : skeleton.num_joints] = pos
-    points[:, skeleton.num_joints :] = end_site_positions(skeleton, pos, wrot)
-    return points, wrot
+    rotations = np.ascontiguousarray(motion.local_rotations_quat_wxyz, dtype=np.float64)
+    frames, joints = rotations.shape[0], skeleton.num_joints
+    points = np.empty((frames, joints + len(skeleton.end_site_parents), 3))
+    world_rot = np.empty((frames, joints, 4))
+    world_points_kernel(np.asarray(skeleton.parents, dtype=np.int64), rotations, np.ascontiguousarray(motion.joint_translations_m(), dtype=np.float64),
+                        np.asarray(skeleton.end_site_parents, dtype=np.int64),
+                        np.ascontiguousarray(skeleton.end_site_offsets_m, dtype=np.float64).reshape(-1, 3), points, world_rot)
+    return points, world_rot
 
 
 def skinned_vertices(motion: Motion) -> FloatArray:

@@ -94,20 +94,23 @@ def detect_mapping(skeleton: Skeleton, config: MapConfig = MapConfig(), *, point
     """The mapping ``config`` asks for, and every preset's coverage of the skeleton's names.
     ``points`` ``(F, P, 3)``: the clip's world pose, from which the shape is read when no preset
     names the joints (default: the zero pose)."""
-    standing = None if points is None else points[standing_frame(points, tips=_tips(skeleton))]
+    def by_shape() -> Mapping:
+        standing = None if points is None else points[standing_frame(points, tips=_tips(skeleton))]
+        return map_by_topology(skeleton, standing, points)
+
     if config.mapping_file:
         preset = load_preset(Path(config.mapping_file))
         mapping = resolve(preset, skeleton)
         return Mapping(**{**mapping.__dict__, "preset": f"file:{Path(config.mapping_file).name}"}), {}
     if config.preset == "topology":
-        return map_by_topology(skeleton, standing, points), {}
+        return by_shape(), {}
     if config.preset != "auto":
         return resolve(load_preset(config.preset), skeleton), {}
     best, _, table = best_preset(skeleton)
     if best is not None:
         return resolve(best, skeleton), table
     try:
-        return map_by_topology(skeleton, standing, points), table
+        return by_shape(), table
     except NotHumanoid as exc:
         raise exc.with_hint(nearest_preset_hint(skeleton)) from None
 

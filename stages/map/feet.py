@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from mocap.pipeline import rotations as rot
+from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
 from .inputs import RetargetInputs
@@ -17,7 +18,19 @@ __all__ = ["sole_points", "sole_height", "correct_feet"]
 
 
 def sole_points(rig: Rig, side: str) -> np.ndarray:
-    """The four bottom corners of the rig's foot box ``(4, 3)`` in the foot's frame."""
+    """The four bottom corners of the rig's foot box ``(4, 3)`` in the foot's frame (read-only)."""
+    return _soles(rig)[side]
+
+
+@per_object()
+def _soles(rig: Rig) -> dict[str, np.ndarray]:
+    out = {side: _sole_points(rig, side) for side in ("left", "right")}
+    for corners in out.values():
+        corners.setflags(write=False)
+    return out
+
+
+def _sole_points(rig: Rig, side: str) -> np.ndarray:
     shape = rig.bone(f"{side}_foot").shape
     if shape is None or shape.half_extents_m is None:
         end = rig.bone(f"{side}_foot").end_m or (0.0, -0.05, 0.1)
@@ -45,7 +58,7 @@ def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, j
     for n, side in enumerate(("left", "right")):
         foot = inputs.index[f"{side}_foot"]
         ankle = joint_pos[:, foot]
-        weight = inputs.eased_planted(side)
+        weight = inputs.eased[side]
         miss = ankles[:, n] - ankle
         shift[:, [0, 2]] += weight[:, None] * miss[:, [0, 2]]
         weight_sum += weight

@@ -40,6 +40,8 @@ class RetargetInputs:
         frame_time_s: seconds per frame.
         planted: side -> ``(F,)`` the frames its source foot is planted
             (:func:`mocap.pipeline.contact.planted`).
+        eased: side -> ``(F,)`` 1 on the frames the foot is planted, falling off over a tenth
+            of a second (:func:`eased`).
         starts, ends: ``(F, B, 3)`` the source segments by rig bone index (zeros where unmapped).
         has_direction: ``(B,)`` whether the rig bone has a source direction on every frame.
     """
@@ -56,6 +58,7 @@ class RetargetInputs:
     reference: Reference
     frame_time_s: float
     planted: dict[str, np.ndarray]
+    eased: dict[str, np.ndarray]
     starts: np.ndarray
     ends: np.ndarray
     has_direction: np.ndarray
@@ -73,10 +76,6 @@ class RetargetInputs:
     def rest_direction(self, bone: str) -> np.ndarray:
         """The rig bone's rest direction ``(3,)``."""
         return self.rest[bone][1] - self.rest[bone][0]
-
-    def eased_planted(self, side: str) -> np.ndarray:
-        """``(F,)`` 1 on the frames the foot is planted, falling off over a tenth of a second."""
-        return eased(self.planted[side], max(1, int(round(0.1 / self.frame_time_s))))
 
 
 def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Reference, *, frame_time_s: float, scale_to_source: bool,
@@ -118,6 +117,7 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
         reference=reference,
         frame_time_s=frame_time_s,
         planted=feet,
+        eased={side: eased(on, max(1, int(round(0.1 / frame_time_s)))) for side, on in feet.items()},
         starts=starts,
         ends=ends,
         has_direction=has_direction,

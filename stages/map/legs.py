@@ -121,7 +121,7 @@ def place_legs(inputs: RetargetInputs, aims: Aims) -> Legs:
         # aiming at the source's ankle alone bent the rig's thigh 30 degrees off the source's there,
         # aiming at its directions alone let planted feet slide.
         if inputs.direction(f"{side}_upper_leg") is not None and inputs.direction(f"{side}_lower_leg") is not None:
-            follow[:, n] = 1.0 - (1.0 - PLANTED_FOLLOW) * inputs.eased_planted(side)
+            follow[:, n] = 1.0 - (1.0 - PLANTED_FOLLOW) * inputs.eased[side]
         else:
             follow[:, n] = -1.0  # no directions to follow: the ankle as it is
     legs = np.array([[index[f"{s}_upper_leg"], index[f"{s}_lower_leg"], index[f"{s}_foot"]] for s in ("left", "right")], dtype=np.int64)

@@ -274,10 +274,11 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                 kept = k.compose_angles(angles, axes[b], n)
                 for c in range(4):
                     previous[0, b, c] = kept[c]
+                loc = kept
                 c_b = taker[b]
                 if c_b >= 0:
                     angles = _share(angles, b, parent_q, _q(world_q, f, c_b), c_b, pairs, count, axes, lower, upper, letters, signs, low, high)
-                loc = k.compose_angles(angles, axes[b], n)
+                    loc = k.compose_angles(angles, axes[b], n)
             for c in range(4):
                 local_out[f, b, c] = loc[c]
             s = k.qmul(parent_q, loc)

@@ -172,9 +172,7 @@ def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, fram
     hip = mapping.start("hip")
     segments = bone_segments(mapping, points) if segments is None else segments
     up, left = segments["hip"][1] - segments["hip"][0], segments["left_upper_leg"][0] - segments["right_upper_leg"][0]
-    axes = axes_frame(up, left)  # (F, 3, 3)
-    hip_frame = rot.to_matrix(pose.rotations[:, hip])  # (F, 3, 3)
-    pelvis = hip_frame[frame].T @ axes[frame]
+    pelvis = rot.to_matrix(pose.rotations[frame, hip]).T @ axes_frame(up[frame], left[frame])
     # A flat foot's line as it lies on the floor, turned with the hips about the vertical only: the
     # rig stands it so under an upright pelvis and a vertical shin (a run's stance has the pelvis
     # tipped 20 degrees forward; the foot's line in the pelvis' own axes would tip with it).

@@ -66,3 +66,20 @@ def test_forward_kinematics_matches_joint_by_joint_quaternion_products() -> None
     # One pose (the rest pose's shape) as well as a clip's frames.
     one_pos, one_rot = _chain(parents, local[0], pos[0])
     np.testing.assert_allclose(one_pos, want_pos[0], atol=1e-12)
+
+
+def test_world_points_in_one_pass_match_joints_then_end_sites() -> None:
+    """The one-pass kernel the map stage reads a clip's pose with gives exactly what forward
+    kinematics and the end sites give apart, on a real skeleton with end sites."""
+    from mocap.converters.bvh import read_bvh
+    from mocap.pipeline.kinematics import end_site_positions, forward_kinematics, world_points
+
+    from ..conftest import CMU_WALK
+
+    motion = read_bvh(CMU_WALK)[0]
+    assert motion.skeleton.end_site_parents
+    points, world_rot = world_points(motion)
+    pos, want_rot = forward_kinematics(motion)
+    joints = motion.skeleton.num_joints
+    assert np.array_equal(points[:, :joints], pos) and np.array_equal(world_rot, want_rot)
+    assert np.array_equal(points[:, joints:], end_site_positions(motion.skeleton, pos, want_rot))
