@@ -54,9 +54,13 @@ def axes_frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` with columns (primary, secondary made orthogonal, their
     cross); a secondary along the primary gives any perpendicular (:func:`mocap.pipeline.kernels.axes_frame`)."""
     primary, secondary = np.asarray(primary, dtype=np.float64), np.asarray(secondary, dtype=np.float64)
-    shape = np.broadcast_shapes(primary.shape, secondary.shape)
-    a = np.ascontiguousarray(np.broadcast_to(primary, shape)).reshape(-1, 3)
-    b = np.ascontiguousarray(np.broadcast_to(secondary, shape)).reshape(-1, 3)
+    if primary.shape == secondary.shape:
+        shape = primary.shape
+        a, b = np.ascontiguousarray(primary).reshape(-1, 3), np.ascontiguousarray(secondary).reshape(-1, 3)
+    else:
+        shape = np.broadcast_shapes(primary.shape, secondary.shape)
+        a = np.ascontiguousarray(np.broadcast_to(primary, shape)).reshape(-1, 3)
+        b = np.ascontiguousarray(np.broadcast_to(secondary, shape)).reshape(-1, 3)
     out = np.empty((len(a), 3, 3))
     _axes_frames(a, b, out)
     return out.reshape(shape[:-1] + (3, 3))
@@ -260,8 +264,24 @@ def neutral_turn(direction: np.ndarray, wanted: np.ndarray, secondary: np.ndarra
     """The turn ``(3, 3)``, in a bone's frame (its direction first), that takes its source
     ``direction`` ``(N, 3)`` on the neutral frames to where the rig has it there, along ``wanted``
     ``(N, 3)``: the mean of the frames' turns (secondary directions ``(N, 3)`` fix their twist)."""
-    turns = np.swapaxes(axes_frame(direction, secondary), -1, -2) @ axes_frame(wanted, secondary)
-    u, _, vt = np.linalg.svd(turns.mean(axis=0))
+    shape = np.broadcast_shapes(np.shape(direction), np.shape(wanted), np.shape(secondary))
+    d, w, s = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=np.float64), shape)).reshape(-1, 3) for v in (direction, wanted, secondary))
+    total = np.zeros((3, 3))
+    _turn_sum(d, w, s, total)
+    u, _, vt = np.linalg.svd(total / len(d))
     if np.linalg.det(u @ vt) < 0.0:
         u[:, -1] = -u[:, -1]
     return u @ vt
+
+
+@njit(cache=True, nogil=True)
+def _turn_sum(direction, wanted, secondary, total):  # type: ignore[no-untyped-def]
+    """``total`` += the frames' turns ``A^T B``, ``A`` the frame of ``direction`` and ``B`` that of
+    ``wanted``, each with its ``secondary`` (:func:`mocap.pipeline.kernels.axes_frame`)."""
+    for i in range(direction.shape[0]):
+        sec = (secondary[i, 0], secondary[i, 1], secondary[i, 2])
+        a = kernels.axes_frame((direction[i, 0], direction[i, 1], direction[i, 2]), sec)
+        b = kernels.axes_frame((wanted[i, 0], wanted[i, 1], wanted[i, 2]), sec)
+        for r in range(3):
+            for c in range(3):
+                total[r, c] += a[r][0] * b[c][0] + a[r][1] * b[c][1] + a[r][2] * b[c][2]

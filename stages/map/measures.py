@@ -8,11 +8,7 @@ import numpy as np
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.contact import planted as planted_frames
-from mocap.pipeline.kinematics import (
-    end_site_positions,
-    forward_kinematics,
-    world_positions,
-)
+from mocap.pipeline.kinematics import world_points, world_positions
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
 
@@ -54,13 +50,13 @@ def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, sourc
     rig_mapping = resolve(load_preset("rig18"), rig_motion.skeleton)
     src = _directions(mapping, world_positions(source) if source_points is None else source_points, source_segments)
     ours = _directions(rig_mapping, world_positions(rig_motion) if rig_points is None else rig_points)
-    out = {}
-    for bone in MEASURED:
-        if bone in src and bone in ours:
-            a, b = src[bone], ours[bone]
-            cos = np.einsum("fi,fi->f", a, b) / np.maximum(np.sqrt(np.einsum("fi,fi->f", a, a) * np.einsum("fi,fi->f", b, b)), 1e-12)
-            out[bone] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    return out
+    bones = [bone for bone in MEASURED if bone in src and bone in ours]
+    if not bones:
+        return {}
+    a, b = np.stack([src[bone] for bone in bones], axis=-2), np.stack([ours[bone] for bone in bones], axis=-2)  # (F, M, 3)
+    cos = np.einsum("fmi,fmi->fm", a, b) / np.maximum(np.sqrt(np.einsum("fmi,fmi->fm", a, a) * np.einsum("fmi,fmi->fm", b, b)), 1e-12)
+    degrees = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return {bone: degrees[:, m] for m, bone in enumerate(bones)}
 
 
 def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float) -> float:
@@ -79,9 +75,9 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     :func:`world_positions`; ``planted``: side -> the frames its source foot is planted; both
     worked out here when the caller does not have them)."""
     src_points = world_positions(source) if source_points is None else source_points
-    rig_pos, rig_rot = forward_kinematics(rig_motion)
+    rig_points, rig_rot = world_points(rig_motion)
     skeleton = rig_motion.skeleton
-    rig_points = np.concatenate((rig_pos, end_site_positions(skeleton, rig_pos, rig_rot)), axis=1)
+    rig_pos = rig_points[:, : skeleton.num_joints]
     errors = direction_errors(source, mapping, rig_motion, src_points, rig_points, source_segments)
     every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
     names = skeleton.names
