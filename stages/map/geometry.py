@@ -263,14 +263,23 @@ def swing(start: np.ndarray, end: np.ndarray, v: np.ndarray) -> np.ndarray:
 def neutral_turn(direction: np.ndarray, wanted: np.ndarray, secondary: np.ndarray) -> np.ndarray:
     """The turn ``(3, 3)``, in a bone's frame (its direction first), that takes its source
     ``direction`` ``(N, 3)`` on the neutral frames to where the rig has it there, along ``wanted``
-    ``(N, 3)``: the mean of the frames' turns (secondary directions ``(N, 3)`` fix their twist)."""
-    shape = np.broadcast_shapes(np.shape(direction), np.shape(wanted), np.shape(secondary))
-    d, w, s = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=np.float64), shape)).reshape(-1, 3) for v in (direction, wanted, secondary))
+    ``(N, 3)``: the mean of the frames' turns (secondary directions ``(N, 3)`` fix their twist),
+    made a rotation (the nearest, by SVD)."""
+    arrays = [np.asarray(v, dtype=np.float64) for v in (direction, wanted, secondary)]
+    if not arrays[0].shape == arrays[1].shape == arrays[2].shape:
+        shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        arrays = [np.broadcast_to(a, shape) for a in arrays]
+    d, w, s = (np.ascontiguousarray(a).reshape(-1, 3) for a in arrays)
+    return _mean_turn(d, w, s)
+
+
+@njit(cache=True, nogil=True)
+def _mean_turn(direction, wanted, secondary):  # type: ignore[no-untyped-def]
     total = np.zeros((3, 3))
-    _turn_sum(d, w, s, total)
-    u, _, vt = np.linalg.svd(total / len(d))
+    _turn_sum(direction, wanted, secondary, total)
+    u, _, vt = np.linalg.svd(total / direction.shape[0])
     if np.linalg.det(u @ vt) < 0.0:
-        u[:, -1] = -u[:, -1]
+        u[:, 2] = -u[:, 2]
     return u @ vt
 
 

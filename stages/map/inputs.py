@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from mocap.pipeline.contact import planted
 from mocap.pipeline.rig import Rig
@@ -126,9 +127,19 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
 
 def eased(mask: np.ndarray, frames: int) -> np.ndarray:
     """A 0/1 mask ``(F,)`` that is 1 where the mask is and falls off linearly over ``frames`` frames."""
-    out = mask.astype(float)
+    out = np.asarray(mask).astype(float)
+    _ease(np.ascontiguousarray(mask, dtype=np.bool_), frames, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _ease(mask, frames, out):  # type: ignore[no-untyped-def]
+    n = mask.shape[0]
     for k in range(1, frames + 1):
         fade = 1.0 - k / (frames + 1)
-        out[k:] = np.maximum(out[k:], fade * mask[:-k])
-        out[:-k] = np.maximum(out[:-k], fade * mask[k:])
-    return out
+        for f in range(n - 1, k - 1, -1):  # out[k:] = max(out[k:], fade * mask[:-k])
+            if mask[f - k]:
+                out[f] = max(out[f], fade)
+        for f in range(n - k):  # out[:-k] = max(out[:-k], fade * mask[k:])
+            if mask[f + k]:
+                out[f] = max(out[f], fade)

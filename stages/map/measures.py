@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from mocap.pipeline import rotations as rot
+from mocap.pipeline.contact import percentile
 from mocap.pipeline.contact import planted as planted_frames
 from mocap.pipeline.kinematics import world_points, world_positions
 from mocap.pipeline.motion import Motion
@@ -47,16 +48,22 @@ def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, sourc
     """Angle ``(F,)`` in degrees between each measured rig bone and its source counterpart
     (``source_points``, ``rig_points``: the two motions' :func:`world_positions`, when the caller
     has them)."""
+    bones, degrees = _error_table(source, mapping, rig_motion, source_points, rig_points, source_segments)
+    return {bone: degrees[:, m] for m, bone in enumerate(bones)}
+
+
+def _error_table(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None, rig_points: np.ndarray | None,
+                 source_segments: Segments | None) -> tuple[list[str], np.ndarray]:
+    """The measured bones both motions have, and their angles ``(F, M)`` in degrees."""
     rig_mapping = resolve(load_preset("rig18"), rig_motion.skeleton)
     src = _directions(mapping, world_positions(source) if source_points is None else source_points, source_segments)
     ours = _directions(rig_mapping, world_positions(rig_motion) if rig_points is None else rig_points)
     bones = [bone for bone in MEASURED if bone in src and bone in ours]
     if not bones:
-        return {}
+        return bones, np.zeros((source.num_frames, 0))
     a, b = np.stack([src[bone] for bone in bones], axis=-2), np.stack([ours[bone] for bone in bones], axis=-2)  # (F, M, 3)
     cos = np.einsum("fmi,fmi->fm", a, b) / np.maximum(np.sqrt(np.einsum("fmi,fmi->fm", a, a) * np.einsum("fmi,fmi->fm", b, b)), 1e-12)
-    degrees = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    return {bone: degrees[:, m] for m, bone in enumerate(bones)}
+    return bones, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float) -> float:
@@ -78,8 +85,8 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     rig_points, rig_rot = world_points(rig_motion)
     skeleton = rig_motion.skeleton
     rig_pos = rig_points[:, : skeleton.num_joints]
-    errors = direction_errors(source, mapping, rig_motion, src_points, rig_points, source_segments)
-    every = np.concatenate(list(errors.values())) if errors else np.zeros(0)
+    bones, degrees = _error_table(source, mapping, rig_motion, src_points, rig_points, source_segments)
+    means, maxes = degrees.mean(axis=0).tolist(), degrees.max(axis=0).tolist()  # (M,) each
     names = skeleton.names
     dt = float(source.frame_time_s)
     sliding: dict[str, dict[str, float]] = {}
@@ -99,10 +106,10 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
         }
     return {
         "direction_error_deg": {
-            "mean": round(float(every.mean()), 3) if every.size else None,
-            "p95": round(float(np.percentile(every, 95)), 3) if every.size else None,
-            "max": round(float(every.max()), 3) if every.size else None,
-            "per_bone": {b: {"mean": round(float(v.mean()), 3), "max": round(float(v.max()), 3)} for b, v in errors.items()},
+            "mean": round(float(degrees.mean()), 3) if degrees.size else None,
+            "p95": round(percentile(degrees.ravel(), 95.0), 3) if degrees.size else None,
+            "max": round(float(degrees.max()), 3) if degrees.size else None,
+            "per_bone": {b: {"mean": round(means[m], 3), "max": round(maxes[m], 3)} for m, b in enumerate(bones)},
         },
         "stance_sliding": sliding,
         "lowest_foot_m": round(lowest, 4),
