@@ -31,12 +31,12 @@ PLANTED_HEIGHT_M = 0.04
 
 def horizontal_speed(points: FloatArray, frame_time_s: float, *, up_axis: int = 1) -> FloatArray:
     """Horizontal speed ``(F,)`` (m/s) of points ``(F, 3)``; the first frame takes the second's."""
-    flat = [k for k in range(3) if k != up_axis]
+    from .kernels import horizontal_speed_kernel
+
+    first, second = (k for k in range(3) if k != up_axis)
     out = np.zeros(len(points))
     if len(points) > 1:
-        step = np.diff(points[:, flat], axis=0)
-        out[1:] = np.sqrt(np.einsum("fi,fi->f", step, step)) / frame_time_s
-        out[0] = out[1]
+        horizontal_speed_kernel(np.asarray(points, dtype=np.float64), first, second, float(frame_time_s), out)
     return out
 
 

@@ -27,6 +27,7 @@ __all__ = [
     "qmul", "qconj", "qrot", "qnormalize", "q_from_axis_angle", "q_to_m", "m_to_q",
     "mv", "mtv", "mm", "mtm", "axes_frame",
     "euler_split", "joint_spec", "joint_angles", "compose_angles", "forward_kinematics_kernel", "end_sites_kernel", "world_points_kernel",
+    "horizontal_speed_kernel",
 ]
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False}
@@ -370,3 +371,14 @@ def world_points_kernel(parents, local_rot, local_pos, site_parents, site_offset
             v = add((points[f, p, 0], points[f, p, 1], points[f, p, 2]), qrot(q, (site_offsets[e, 0], site_offsets[e, 1], site_offsets[e, 2])))
             for c in range(3):
                 points[f, joints + e, c] = v[c]
+
+
+@njit(**_JIT)
+def horizontal_speed_kernel(points, first, second, frame_time_s, out):  # type: ignore[no-untyped-def]
+    """Speed ``(F,)`` into ``out`` of points ``(F, 3)`` over axes ``first`` and ``second`` (the
+    horizontal ones), from each frame to the next; frame 0 takes frame 1's."""
+    for f in range(1, points.shape[0]):
+        a = points[f, first] - points[f - 1, first]
+        b = points[f, second] - points[f - 1, second]
+        out[f] = math.sqrt(a * a + b * b) / frame_time_s
+    out[0] = out[1]

@@ -6,7 +6,10 @@ Shapes: ``F`` frames, ``B`` rig bones.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.memo import per_object
@@ -42,8 +45,21 @@ def _sole_points(rig: Rig, side: str) -> np.ndarray:
 def sole_height(rig: Rig, side: str, ankle: np.ndarray, foot_world: np.ndarray) -> np.ndarray:
     """Height ``(F,)`` of the lowest sole corner with the ankle at ``ankle`` ``(F, 3)`` and the
     foot turned by ``foot_world`` ``(F, 3, 3)``."""
-    corners = np.einsum("fij,cj->fci", foot_world, sole_points(rig, side))
-    return ankle[:, 1] + corners[..., 1].min(axis=1)
+    out = np.empty(len(ankle))
+    _sole_heights(np.ascontiguousarray(foot_world, dtype=np.float64), sole_points(rig, side), np.ascontiguousarray(ankle, dtype=np.float64), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sole_heights(foot_world, soles, ankle, out):  # type: ignore[no-untyped-def]
+    for f in range(foot_world.shape[0]):
+        low = math.inf
+        for c in range(soles.shape[0]):
+            y = 0.0
+            for j in range(3):
+                y += foot_world[f, 1, j] * soles[c, j]
+            low = min(low, y)
+        out[f] = ankle[f, 1] + low
 
 
 def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, joint_pos: np.ndarray, solved: np.ndarray) -> np.ndarray:

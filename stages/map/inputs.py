@@ -99,12 +99,13 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
     frames = pose.points.shape[0]
     starts = np.zeros((frames, len(index), 3))
     ends = np.zeros((frames, len(index), 3))
-    has_direction = np.zeros(len(index), dtype=bool)
+    mapped = np.zeros(len(index), dtype=bool)
     for bone, (s, e) in source.items():
         i = index[bone]
         starts[:, i], ends[:, i] = s, e
-        d = e - s
-        has_direction[i] = bool(np.all(np.einsum("fi,fi->f", d, d) > 1e-12))
+        mapped[i] = True
+    d = ends - starts
+    has_direction = mapped & np.all(np.einsum("fbi,fbi->fb", d, d) > 1e-12, axis=0)
     return RetargetInputs(
         rig=rig,
         index=index,

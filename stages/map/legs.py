@@ -113,7 +113,7 @@ def place_legs(inputs: RetargetInputs, aims: Aims) -> Legs:
         # a foot that skims the floor while it travels is a sliding foot in physics, and the
         # friction that stops it stops the body. A foot still through the floor is raised too.
         clearance = SWING_CLEARANCE_M * np.clip((horizontal_speed(ankles[:, n], dt) - 0.3) / 0.5, 0.0, 1.0)
-        clearance = np.convolve(np.pad(clearance, 3, mode="edge"), np.ones(7) / 7.0, mode="valid")
+        clearance = np.convolve(np.concatenate((np.full(3, clearance[0]), clearance, np.full(3, clearance[-1]))), np.ones(7) / 7.0, mode="valid")
         ankles[:, n, 1] -= np.minimum(0.0, lowest[side] + lift - clearance)
         # The ankle the legs reach for: where the source's thigh and shin directions put it on the
         # rig's legs, and on planted frames halfway to where the (scaled) source's ankle is. With
