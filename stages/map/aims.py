@@ -33,6 +33,7 @@ from .geometry import (
     axes_frame,
     bend_reference,
     bone_segments,
+    cross,
     neutral_turn,
     rig_segments,
     unit,
@@ -146,7 +147,8 @@ def aim_bones(inputs: RetargetInputs) -> Aims:
             # under the toes, a source's to its toe joint or tip (higher), and matching those would
             # stand the rig on its heels. Both stand flat there, so this keeps the soles flat.
             rest_frames[frames.limbs[n, 2]] = axes_frame(hip_rest_axes @ inputs.reference.feet[side], frames.n_rest[n])
-    turns = np.tile(np.eye(3), (bones, 1, 1))
+    turns = np.zeros((bones, 3, 3))
+    turns[:, [0, 1, 2], [0, 1, 2]] = 1.0
     base = _neutral_points(inputs)
     at = bone_segments(mapping, base, spine_ratio=inputs.spine_ratio) if inputs.reference.held else inputs.source
     # The two spine bones turn as the source's lower and upper spine do from the neutral pose,
@@ -166,9 +168,9 @@ def aim_bones(inputs: RetargetInputs) -> Aims:
         tip = TIPS[lower]
         if all(b in at for b in (tip, lower, upper)):
             along, hand, arm = (at[b][1] - at[b][0] for b in (lower, tip, upper))
-            plane = np.cross(arm, along)
+            plane = cross(arm, along)
             weak = np.linalg.norm(plane, axis=-1) < 0.2 * np.linalg.norm(along, axis=-1) * np.linalg.norm(arm, axis=-1)
-            plane = np.where(weak[:, None], np.cross(along, chord), plane)
+            plane = np.where(weak[:, None], cross(along, chord), plane)
             turns[index[tip]] = neutral_turn(hand, along, plane)
     # The pelvis turns as the source's hips joint does from the standing reference (the hips-to-
     # chest line would add the lumbar spine's bend to it), from the reference's hip axes.

@@ -22,6 +22,7 @@ from .topology import rest_points
 
 __all__ = [
     "unit",
+    "cross",
     "angle",
     "axes_frame",
     "bone_segments",
@@ -42,6 +43,17 @@ def unit(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
     return v / np.maximum(n, 1e-12)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of directions ``(..., 3)``, the same values, without its per-call overhead
+    (a fifth of a millisecond on a clip's frames)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -118,21 +118,39 @@ def standing_frame(points: np.ndarray, mapping: Mapping | None = None, *, tips: 
         second = np.where(np.isfinite(second), second, first[:, 1] + height)
         return int(np.argmax(height - 2.0 * (second - first[:, 1])))
     hip, neck = mapping.start("hip"), mapping.start("neck")
-    spine = points[:, neck] - points[:, hip]
-    upright = spine[:, 1] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-9)
-    score = upright.copy()
-    for side in ("left", "right"):
-        thigh, ankle = mapping.start(f"{side}_upper_leg"), mapping.start(f"{side}_foot")
-        knee = mapping.start(f"{side}_lower_leg")
-        if thigh is None or ankle is None or knee is None:
-            continue
-        reach = np.linalg.norm(points[:, ankle] - points[:, thigh], axis=-1)
-        length = np.linalg.norm(points[:, knee] - points[:, thigh], axis=-1) + np.linalg.norm(points[:, ankle] - points[:, knee], axis=-1)
-        score += reach / np.maximum(length, 1e-9)  # 1 for a straight leg
-        height = points[:, ankle, 1]
-        span = max(float(np.ptp(height)), 1e-6)
-        score += 1.0 - (height - height.min()) / span  # 1 for the foot at its lowest
+    legs = [(thigh, knee, ankle) for thigh, knee, ankle in ((mapping.start(f"{s}_upper_leg"), mapping.start(f"{s}_lower_leg"), mapping.start(f"{s}_foot"))
+                                                            for s in ("left", "right")) if thigh is not None and knee is not None and ankle is not None]
+    score = np.empty(len(points))
+    _standing_scores(np.ascontiguousarray(points, dtype=np.float64), int(hip), int(neck), np.array(legs, dtype=np.int64).reshape(-1, 3), score)  # type: ignore[arg-type]
     return int(np.argmax(score))
+
+
+@njit(cache=True, nogil=True)
+def _standing_scores(points, hip, neck, legs, score):  # type: ignore[no-untyped-def]
+    """Per frame: how upright the spine is (its direction's height), plus per leg how straight it
+    is (reach over length, 1 when straight) and how low its ankle is (1 at its lowest)."""
+    frames = points.shape[0]
+    for f in range(frames):
+        s0, s1, s2 = points[f, neck, 0] - points[f, hip, 0], points[f, neck, 1] - points[f, hip, 1], points[f, neck, 2] - points[f, hip, 2]
+        score[f] = s1 / max(math.sqrt(s0 * s0 + s1 * s1 + s2 * s2), 1e-9)
+    for n in range(legs.shape[0]):
+        thigh, knee, ankle = legs[n, 0], legs[n, 1], legs[n, 2]
+        low, high = math.inf, -math.inf
+        for f in range(frames):
+            low = min(low, points[f, ankle, 1])
+            high = max(high, points[f, ankle, 1])
+        span = max(high - low, 1e-6)
+        for f in range(frames):
+            reach = _distance(points, f, ankle, thigh)
+            length = _distance(points, f, knee, thigh) + _distance(points, f, ankle, knee)
+            score[f] += reach / max(length, 1e-9)
+            score[f] += 1.0 - (points[f, ankle, 1] - low) / span
+
+
+@njit(cache=True, nogil=True)
+def _distance(points, f, a, b):  # type: ignore[no-untyped-def]
+    d0, d1, d2 = points[f, a, 0] - points[f, b, 0], points[f, a, 1] - points[f, b, 1], points[f, a, 2] - points[f, b, 2]
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
 @dataclass(frozen=True)
