@@ -13,7 +13,7 @@ from mocap.pipeline.kinematics import world_points, world_positions
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
 
-from .feet import sole_points
+from .feet import sole_height
 from .geometry import Segments, bone_segments
 from .mapping import Mapping, load_preset, resolve
 
@@ -94,8 +94,7 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     for side in ("left", "right"):
         start = mapping.start(f"{side}_foot")
         foot = names.index(f"{side}_foot")
-        corners = np.einsum("fij,cj->fci", rot.to_matrix(rig_rot[:, foot]), sole_points(rig, side)) + rig_pos[:, foot, None, :]
-        lowest = min(lowest, float(corners[..., 1].min()))
+        lowest = min(lowest, float(sole_height(rig, side, rig_pos[:, foot], rot.to_matrix(rig_rot[:, foot])).min()))
         if start is None:
             continue
         on = planted_frames(src_points[:, start], dt) if planted is None or side not in planted else planted[side]
