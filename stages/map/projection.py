@@ -161,10 +161,6 @@ def _is_outside(a, lower, upper, b, n, tolerance):  # type: ignore[no-untyped-de
 CONTINUITY = 0.3
 
 
-#: The untwist tries every :data:`COARSE`-th twist, then the twists between around the two best.
-COARSE = 4
-
-
 @njit(cache=True, nogil=True)
 def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high, last, has_last):  # type: ignore[no-untyped-def]
     """Bone ``b``'s local rotation turned about its own axis, where its limits cannot take it
@@ -173,11 +169,7 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
     nearest the source's (``target``: the child's aimed direction in ``b``'s parent's frame),
     counting a turn away from the previous frame's clamped rotation ``last`` (when
     ``has_last``) at :data:`CONTINUITY`: twists far apart can leave the directions about as near,
-    and choosing frame by frame flipped a dance's arm half a turn between two frames.
-
-    The cost is smooth in the twist but for its clamps: every :data:`COARSE`-th twist is tried,
-    then the ones between around the two best of those (the second best can hide the optimum
-    where the previous frame's turn and the directions pull apart)."""
+    and choosing frame by frame flipped a dance's arm half a turn between two frames."""
     a = k.joint_angles(local, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
     if not _is_outside(a, lower, upper, b, count[b], tolerance):
         return local
@@ -186,49 +178,24 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
     h = k.unit((axes[child, 0, 0], axes[child, 0, 1], axes[child, 0, 2]))
     r = k.sub(along_child, k.scale(h, k.dot(along_child, h)))
     wanted = k.qrot(local, along)
-    turns = twists.shape[1]
-    best, best_cost, best_t = local, math.inf, -1
-    second_cost, second_t = math.inf, -1
-    for t in range(0, turns, COARSE):
-        cost = _twist_cost(local, t, b, child, target, along, along_child, h, r, wanted, twists, count, axes, lower, upper, letters, signs, low, high,
-                           last, has_last)
+    best = local
+    best_cost = math.inf
+    for t in range(twists.shape[1]):
+        tried = k.qmul(local, (twists[b, t, 0], twists[b, t, 1], twists[b, t, 2], twists[b, t, 3]))
+        angles = _clip(k.joint_angles(tried, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b]), lower, upper, b)
+        done = k.compose_angles(angles, axes[b], count[b])
+        error = k.angle(k.qrot(done, along), wanted)
+        seen = k.qrot(k.qconj(done), target)  # the child's target in the clamped bone's frame
+        tt = k.sub(seen, k.scale(h, k.dot(seen, h)))
+        theta = min(max(math.atan2(k.dot(k.cross(r, tt), h), k.dot(tt, r)), lower[child, 0]), upper[child, 0])
+        error += k.angle(k.qrot(k.q_from_axis_angle(h, theta), along_child), seen)
+        cost = error + 1e-3 * abs(-math.pi + t * (2.0 * math.pi / twists.shape[1]))
+        if has_last:
+            cost += CONTINUITY * 2.0 * math.acos(min(1.0, abs(done[0] * last[0] + done[1] * last[1] + done[2] * last[2] + done[3] * last[3])))
         if cost < best_cost:
-            second_cost, second_t = best_cost, best_t
-            best_cost, best_t = cost, t
-        elif cost < second_cost:
-            second_cost, second_t = cost, t
-    chosen = best_t
-    for centre in (best_t, second_t):
-        if centre < 0:
-            continue
-        for step in range(1, COARSE):
-            for t in ((centre + step) % turns, (centre - step) % turns):
-                cost = _twist_cost(local, t, b, child, target, along, along_child, h, r, wanted, twists, count, axes, lower, upper, letters, signs, low,
-                                   high, last, has_last)
-                if cost < best_cost:
-                    best_cost, chosen = cost, t
-    if chosen >= 0:
-        best = k.qmul(local, (twists[b, chosen, 0], twists[b, chosen, 1], twists[b, chosen, 2], twists[b, chosen, 3]))
+            best_cost = cost
+            best = tried
     return best
-
-
-@njit(cache=True, nogil=True)
-def _twist_cost(local, t, b, child, target, along, along_child, h, r, wanted, twists, count, axes, lower, upper, letters, signs, low, high,  # type: ignore[no-untyped-def]
-                last, has_last):
-    """The untwist's cost of twist ``t``: the two directions' errors (radians), a thousandth of
-    the twist's size, and the turn from the previous frame at :data:`CONTINUITY`."""
-    tried = k.qmul(local, (twists[b, t, 0], twists[b, t, 1], twists[b, t, 2], twists[b, t, 3]))
-    angles = _clip(k.joint_angles(tried, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b]), lower, upper, b)
-    done = k.compose_angles(angles, axes[b], count[b])
-    error = k.angle(k.qrot(done, along), wanted)
-    seen = k.qrot(k.qconj(done), target)  # the child's target in the clamped bone's frame
-    tt = k.sub(seen, k.scale(h, k.dot(seen, h)))
-    theta = min(max(math.atan2(k.dot(k.cross(r, tt), h), k.dot(tt, r)), lower[child, 0]), upper[child, 0])
-    error += k.angle(k.qrot(k.q_from_axis_angle(h, theta), along_child), seen)
-    cost = error + 1e-3 * abs(-math.pi + t * (2.0 * math.pi / twists.shape[1]))
-    if has_last:
-        cost += CONTINUITY * 2.0 * math.acos(min(1.0, abs(done[0] * last[0] + done[1] * last[1] + done[2] * last[2] + done[3] * last[3])))
-    return cost
 
 
 @njit(cache=True, nogil=True)
