@@ -317,20 +317,26 @@ def forward_kinematics_kernel(parents, local_rot, local_pos, world_pos, world_ro
     """World positions ``(F, J, 3)`` and rotations ``(F, J, 4)`` into ``world_pos`` and
     ``world_rot`` from local rotations ``(F, J, 4)`` and translations ``(F, J, 3)``; parents come
     before their children."""
-    frames, joints = local_rot.shape[0], local_rot.shape[1]
-    for f in range(frames):
-        for j in range(joints):
-            q = (local_rot[f, j, 0], local_rot[f, j, 1], local_rot[f, j, 2], local_rot[f, j, 3])
-            t = (local_pos[f, j, 0], local_pos[f, j, 1], local_pos[f, j, 2])
-            p = parents[j]
-            if p >= 0:
-                pq = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
-                t = add((world_pos[f, p, 0], world_pos[f, p, 1], world_pos[f, p, 2]), qrot(pq, t))
-                q = qmul(pq, q)
-            for c in range(4):
-                world_rot[f, j, c] = q[c]
-            for c in range(3):
-                world_pos[f, j, c] = t[c]
+    for f in range(local_rot.shape[0]):
+        _chain_frame(f, parents, local_rot, local_pos, world_pos, world_rot)
+
+
+@njit(**_JIT)
+def _chain_frame(f, parents, local_rot, local_pos, world_pos, world_rot):  # type: ignore[no-untyped-def]
+    """Frame ``f`` of :func:`forward_kinematics_kernel`; ``world_pos`` may hold more rows than
+    joints (the end sites after them)."""
+    for j in range(local_rot.shape[1]):
+        q = (local_rot[f, j, 0], local_rot[f, j, 1], local_rot[f, j, 2], local_rot[f, j, 3])
+        t = (local_pos[f, j, 0], local_pos[f, j, 1], local_pos[f, j, 2])
+        p = parents[j]
+        if p >= 0:
+            pq = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
+            t = add((world_pos[f, p, 0], world_pos[f, p, 1], world_pos[f, p, 2]), qrot(pq, t))
+            q = qmul(pq, q)
+        for c in range(4):
+            world_rot[f, j, c] = q[c]
+        for c in range(3):
+            world_pos[f, j, c] = t[c]
 
 
 @njit(**_JIT)
@@ -351,20 +357,9 @@ def world_points_kernel(parents, local_rot, local_pos, site_parents, site_offset
     """:func:`forward_kinematics_kernel` and :func:`end_sites_kernel` in one pass: world joint
     positions then end sites into ``points`` ``(F, J + E, 3)``, world rotations into
     ``world_rot`` ``(F, J, 4)``."""
-    frames, joints = local_rot.shape[0], local_rot.shape[1]
-    for f in range(frames):
-        for j in range(joints):
-            q = (local_rot[f, j, 0], local_rot[f, j, 1], local_rot[f, j, 2], local_rot[f, j, 3])
-            t = (local_pos[f, j, 0], local_pos[f, j, 1], local_pos[f, j, 2])
-            p = parents[j]
-            if p >= 0:
-                pq = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
-                t = add((points[f, p, 0], points[f, p, 1], points[f, p, 2]), qrot(pq, t))
-                q = qmul(pq, q)
-            for c in range(4):
-                world_rot[f, j, c] = q[c]
-            for c in range(3):
-                points[f, j, c] = t[c]
+    joints = local_rot.shape[1]
+    for f in range(local_rot.shape[0]):
+        _chain_frame(f, parents, local_rot, local_pos, points, world_rot)
         for e in range(site_parents.shape[0]):
             p = site_parents[e]
             q = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
