@@ -24,6 +24,7 @@ from pathlib import Path
 from mocap.pipeline import StageContext
 from mocap.pipeline.errors import MocapError
 from mocap.pipeline.formats import ReadOptions
+from mocap.pipeline.memory import keep_freed_memory
 from mocap.pipeline.registry import reader_for
 from mocap.stages.map import MapConfig, MapStage
 
@@ -37,6 +38,7 @@ def main() -> None:
     parser.add_argument("--track", action="store_true", help="also time the track stage on each mapped clip")
     parser.add_argument("--only", default="", help="only files whose name contains this")
     args = parser.parse_args()
+    keep_freed_memory()  # as the command line does (mocap.pipeline.memory)
     stage = MapStage()
     rows = []
     for path in sorted(p for p in DATA.rglob("*") if p.suffix.lower() in READABLE and args.only in p.name):

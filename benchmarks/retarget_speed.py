@@ -22,6 +22,7 @@ from pathlib import Path
 
 from mocap.pipeline import StageContext
 from mocap.pipeline.formats import ReadOptions
+from mocap.pipeline.memory import keep_freed_memory
 from mocap.pipeline.registry import reader_for
 from mocap.stages.map import MapConfig, MapStage, load_character, onto_character
 
@@ -44,6 +45,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=15, help="runs per figure; the best counts (default 15)")
     args = parser.parse_args()
+    keep_freed_memory()  # as the command line does (mocap.pipeline.memory)
     clip = reader_for(WALK)(WALK, ReadOptions(), lambda _: None)[0]
     context = StageContext(clip=clip.name, input_path=WALK, warn=lambda _: None)
     stage = MapStage()

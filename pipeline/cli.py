@@ -23,6 +23,7 @@ from typing import Any
 
 from . import __version__
 from .errors import MocapError, UsageError
+from .memory import keep_freed_memory
 
 _EPILOG = """\
 exit status:
@@ -689,6 +690,7 @@ EXIT_INTERNAL = 4
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    keep_freed_memory()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
