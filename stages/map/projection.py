@@ -169,20 +169,23 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
     nearest the source's (``target``: the child's aimed direction in ``b``'s parent's frame),
     counting a turn away from the previous frame's clamped rotation ``last`` (when
     ``has_last``) at :data:`CONTINUITY`: twists far apart can leave the directions about as near,
-    and choosing frame by frame flipped a dance's arm half a turn between two frames."""
+    and choosing frame by frame flipped a dance's arm half a turn between two frames. Returns the
+    rotation and its DOF angles (before clamping)."""
     a = k.joint_angles(local, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
     if not _is_outside(a, lower, upper, b, count[b], tolerance):
-        return local
+        return local, a
     along = _row(rest_dirs, b)
     along_child = _row(rest_dirs, child)
     h = k.unit((axes[child, 0, 0], axes[child, 0, 1], axes[child, 0, 2]))
     r = k.sub(along_child, k.scale(h, k.dot(along_child, h)))
     wanted = k.qrot(local, along)
     best = local
+    best_angles = a
     best_cost = math.inf
     for t in range(twists.shape[1]):
         tried = k.qmul(local, (twists[b, t, 0], twists[b, t, 1], twists[b, t, 2], twists[b, t, 3]))
-        angles = _clip(k.joint_angles(tried, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b]), lower, upper, b)
+        raw = k.joint_angles(tried, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
+        angles = _clip(raw, lower, upper, b)
         done = k.compose_angles(angles, axes[b], count[b])
         error = k.angle(k.qrot(done, along), wanted)
         seen = k.qrot(k.qconj(done), target)  # the child's target in the clamped bone's frame
@@ -195,16 +198,18 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
         if cost < best_cost:
             best_cost = cost
             best = tried
-    return best
+            best_angles = raw
+    return best, best_angles
 
 
 @njit(cache=True, nogil=True)
-def _share(angles, b, parent_q, child_target, c, pairs, count, axes, lower, upper, letters, signs, low, high):  # type: ignore[no-untyped-def]
+def _share(angles, composed, b, parent_q, child_target, c, pairs, count, axes, lower, upper, letters, signs, low, high):  # type: ignore[no-untyped-def]
     """Bone ``b``'s DOF angles changed to take over what its child ``c`` cannot reach within its
-    limits, about the axes they share (``pairs[b]``: the child's DOF on each of ``b``'s)."""
+    limits, about the axes they share (``pairs[b]``: the child's DOF on each of ``b``'s);
+    ``composed``: the rotation of ``angles``."""
     out0, out1, out2 = angles[0], angles[1], angles[2]
-    for _ in range(3):
-        bone_q = k.qmul(parent_q, k.compose_angles((out0, out1, out2), axes[b], count[b]))
+    for step in range(3):
+        bone_q = k.qmul(parent_q, composed if step == 0 else k.compose_angles((out0, out1, out2), axes[b], count[b]))
         child = k.joint_angles(k.qmul(k.qconj(bone_q), child_target), axes[c, 0], letters[c], signs[c], low[c], high[c], count[c])
         moved = False
         for j in range(count[b]):
@@ -265,9 +270,10 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                 child = hinge[b]
                 if child >= 0:
                     target = k.qrot(k.qconj(parent_q), k.qrot(_q(world_q, f, child), _row(rest_dirs, child)))
-                    loc = _untwist(loc, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high,
-                                   _q(previous, 0, b), f > 0)
-                angles = k.joint_angles(loc, axes[b, 0], letters[b], signs[b], low[b], high[b], n)
+                    loc, angles = _untwist(loc, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high,
+                                           _q(previous, 0, b), f > 0)
+                else:
+                    angles = k.joint_angles(loc, axes[b, 0], letters[b], signs[b], low[b], high[b], n)
                 if _is_outside(angles, lower, upper, b, n, tolerance):
                     clamped[b] += 1
                 angles = _clip(angles, lower, upper, b)
@@ -277,7 +283,7 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                 loc = kept
                 c_b = taker[b]
                 if c_b >= 0:
-                    angles = _share(angles, b, parent_q, _q(world_q, f, c_b), c_b, pairs, count, axes, lower, upper, letters, signs, low, high)
+                    angles = _share(angles, kept, b, parent_q, _q(world_q, f, c_b), c_b, pairs, count, axes, lower, upper, letters, signs, low, high)
                     loc = k.compose_angles(angles, axes[b], n)
             for c in range(4):
                 local_out[f, b, c] = loc[c]
