@@ -11,13 +11,12 @@ import math
 import numpy as np
 from numba import njit
 
-from mocap.pipeline import rotations as rot
 from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
 from .inputs import RetargetInputs
 
-__all__ = ["sole_points", "sole_height", "correct_feet"]
+__all__ = ["sole_points", "sole_height", "sole_height_of", "correct_feet"]
 
 
 def sole_points(rig: Rig, side: str) -> np.ndarray:
@@ -50,6 +49,25 @@ def sole_height(rig: Rig, side: str, ankle: np.ndarray, foot_world: np.ndarray) 
     return out
 
 
+def sole_height_of(rig: Rig, side: str, ankle: np.ndarray, foot_rotation: np.ndarray) -> np.ndarray:
+    """:func:`sole_height` with the foot turned by unit quaternions ``foot_rotation`` ``(F, 4)``
+    (the vertical row of their matrices, as :func:`~mocap.pipeline.rotations.to_matrix` has it)."""
+    out = np.empty(len(ankle))
+    _sole_heights_q(np.ascontiguousarray(foot_rotation, dtype=np.float64), sole_points(rig, side), np.ascontiguousarray(ankle, dtype=np.float64), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sole_heights_q(q, soles, ankle, out):  # type: ignore[no-untyped-def]
+    for f in range(q.shape[0]):
+        w, x, y, z = q[f, 0], q[f, 1], q[f, 2], q[f, 3]
+        row = (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x))
+        low = math.inf
+        for c in range(soles.shape[0]):
+            low = min(low, row[0] * soles[c, 0] + row[1] * soles[c, 1] + row[2] * soles[c, 2])
+        out[f] = ankle[f, 1] + low
+
+
 @njit(cache=True, nogil=True)
 def _sole_heights(foot_world, soles, ankle, out):  # type: ignore[no-untyped-def]
     for f in range(foot_world.shape[0]):
@@ -78,6 +96,6 @@ def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, j
         miss = ankles[:, n] - ankle
         shift[:, [0, 2]] += weight[:, None] * miss[:, [0, 2]]
         weight_sum += weight
-        sole = np.minimum(sole, sole_height(inputs.rig, side, ankle, rot.to_matrix(solved[:, foot])))
+        sole = np.minimum(sole, sole_height_of(inputs.rig, side, ankle, solved[:, foot]))
     root = root + shift / np.maximum(weight_sum, 1.0)[:, None]
     return root + np.maximum(0.0, -sole)[:, None] * np.array([0.0, 1.0, 0.0])

@@ -6,14 +6,15 @@ from typing import Any
 
 import numpy as np
 
-from mocap.pipeline import rotations as rot
 from mocap.pipeline.contact import percentile
 from mocap.pipeline.contact import planted as planted_frames
 from mocap.pipeline.kinematics import world_points, world_positions
+from mocap.pipeline.memo import per_object
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
+from mocap.pipeline.skeleton import Skeleton
 
-from .feet import sole_height
+from .feet import sole_height_of
 from .geometry import Segments, bone_segments
 from .mapping import Mapping, load_preset, resolve
 
@@ -55,7 +56,7 @@ def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, sourc
 def _error_table(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None, rig_points: np.ndarray | None,
                  source_segments: Segments | None) -> tuple[list[str], np.ndarray]:
     """The measured bones both motions have, and their angles ``(F, M)`` in degrees."""
-    rig_mapping = resolve(load_preset("rig18"), rig_motion.skeleton)
+    rig_mapping = _rig_mapping(rig_motion.skeleton)
     src = _directions(mapping, world_positions(source) if source_points is None else source_points, source_segments)
     ours = _directions(rig_mapping, world_positions(rig_motion) if rig_points is None else rig_points)
     bones = [bone for bone in MEASURED if bone in src and bone in ours]
@@ -64,6 +65,12 @@ def _error_table(source: Motion, mapping: Mapping, rig_motion: Motion, source_po
     a, b = np.stack([src[bone] for bone in bones], axis=-2), np.stack([ours[bone] for bone in bones], axis=-2)  # (F, M, 3)
     cos = np.einsum("fmi,fmi->fm", a, b) / np.maximum(np.sqrt(np.einsum("fmi,fmi->fm", a, a) * np.einsum("fmi,fmi->fm", b, b)), 1e-12)
     return bones, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+@per_object()
+def _rig_mapping(skeleton: Skeleton) -> Mapping:
+    """The rig's own mapping of a rig skeleton (worked out once per skeleton)."""
+    return resolve(load_preset("rig18"), skeleton)
 
 
 def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float) -> float:
@@ -94,7 +101,7 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     for side in ("left", "right"):
         start = mapping.start(f"{side}_foot")
         foot = names.index(f"{side}_foot")
-        lowest = min(lowest, float(sole_height(rig, side, rig_pos[:, foot], rot.to_matrix(rig_rot[:, foot])).min()))
+        lowest = min(lowest, float(sole_height_of(rig, side, rig_pos[:, foot], rig_rot[:, foot]).min()))
         if start is None:
             continue
         on = planted_frames(src_points[:, start], dt) if planted is None or side not in planted else planted[side]
