@@ -21,6 +21,7 @@ from .mapping import Mapping
 from .topology import rest_points
 
 __all__ = [
+    "segment_points",
     "unit",
     "cross",
     "angle",
@@ -95,7 +96,7 @@ def bone_segments(mapping: Mapping, points: np.ndarray, *, spine_ratio: float | 
     point that divides it in the rig's proportions: the rig's chest then lies on the source's
     spine, and its hips-to-neck line is the source's, whatever their joint counts and lengths.
     """
-    bones, starts, ends, weights = _gather(mapping)
+    bones, starts, ends, weights = segment_points(mapping)
     points = np.asarray(points, dtype=np.float64)
     shape = points.shape[:-2]
     flat = np.ascontiguousarray(points).reshape(-1, points.shape[-2], 3)
@@ -137,7 +138,7 @@ def _gather_segments(points, starts, ends, weights, start, end):  # type: ignore
 
 
 @per_object(maxsize=64)
-def _gather(mapping: Mapping) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]:
+def segment_points(mapping: Mapping) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]:
     """The mapped bones, their start points ``(B,)``, end points ``(B, E)`` and the weights
     ``(B, E)`` that average those (each mapping's worked out once)."""
     hip = mapping.start("hip")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from mocap.pipeline.contact import percentile
 from mocap.pipeline.contact import planted as planted_frames
@@ -15,7 +17,7 @@ from mocap.pipeline.rig import Rig
 from mocap.pipeline.skeleton import Skeleton
 
 from .feet import sole_height_of
-from .geometry import Segments, bone_segments
+from .geometry import Segments, bone_segments, segment_points
 from .mapping import Mapping, load_preset, resolve
 
 __all__ = ["MEASURED", "direction_errors", "mapping_measures", "planted_sliding"]
@@ -35,12 +37,13 @@ MEASURED = (
 )
 
 
-def _directions(mapping: Mapping, points: np.ndarray, segments: Segments | None = None) -> dict[str, np.ndarray]:
+def _directions(mapping: Mapping, points: np.ndarray, segments: Segments | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The start and end points ``(F, 3)`` of each measured bone the mapping has."""
     segments = bone_segments(mapping, points) if segments is None else segments
-    out = {b: segments[b][1] - segments[b][0] for b in MEASURED if b in segments}
+    out = {b: segments[b] for b in MEASURED if b in segments}
     hip, neck = mapping.start("hip"), mapping.start("neck")
     if hip is not None and neck is not None:
-        out["spine"] = points[..., neck, :] - points[..., hip, :]
+        out["spine"] = (points[..., hip, :], points[..., neck, :])
     return out
 
 
@@ -56,21 +59,56 @@ def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, sourc
 def _error_table(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None, rig_points: np.ndarray | None,
                  source_segments: Segments | None) -> tuple[list[str], np.ndarray]:
     """The measured bones both motions have, and their angles ``(F, M)`` in degrees."""
-    rig_mapping = _rig_mapping(rig_motion.skeleton)
     src = _directions(mapping, world_positions(source) if source_points is None else source_points, source_segments)
-    ours = _directions(rig_mapping, world_positions(rig_motion) if rig_points is None else rig_points)
-    bones = [bone for bone in MEASURED if bone in src and bone in ours]
+    rig_bones, rig_starts, rig_ends, rig_weights = _rig_measured(rig_motion.skeleton)
+    bones = [bone for bone in rig_bones if bone in src]
     if not bones:
         return bones, np.zeros((source.num_frames, 0))
-    a, b = np.stack([src[bone] for bone in bones], axis=-2), np.stack([ours[bone] for bone in bones], axis=-2)  # (F, M, 3)
-    cos = np.einsum("fmi,fmi->fm", a, b) / np.maximum(np.sqrt(np.einsum("fmi,fmi->fm", a, a) * np.einsum("fmi,fmi->fm", b, b)), 1e-12)
-    return bones, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    rows = np.array([rig_bones.index(bone) for bone in bones], dtype=np.intp)
+    a = np.stack([src[bone][1] for bone in bones], axis=-2) - np.stack([src[bone][0] for bone in bones], axis=-2)  # (F, M, 3)
+    points = np.ascontiguousarray(world_positions(rig_motion) if rig_points is None else rig_points, dtype=np.float64)
+    degrees = np.empty(a.shape[:2])
+    _direction_degrees(a, points, rig_starts[rows], rig_ends[rows], rig_weights[rows], degrees)
+    return bones, degrees
 
 
 @per_object()
-def _rig_mapping(skeleton: Skeleton) -> Mapping:
-    """The rig's own mapping of a rig skeleton (worked out once per skeleton)."""
-    return resolve(load_preset("rig18"), skeleton)
+def _rig_measured(skeleton: Skeleton) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """The measured bones of a rig skeleton, in :data:`MEASURED` order, with each one's start
+    point ``(M,)``, end points ``(M, E)`` and their weights ``(M, E)`` among its world points (as
+    :func:`~.geometry.bone_segments` gathers them; the spine runs from the hips to the neck)."""
+    mapping = resolve(load_preset("rig18"), skeleton)
+    gathered, starts, ends, weights = segment_points(mapping)
+    hip, neck = mapping.start("hip"), mapping.start("neck")
+    bones, rows = [], []
+    for bone in MEASURED:
+        if bone == "spine" and hip is not None and neck is not None:
+            bones.append(bone)
+            rows.append((hip, [neck] + [0] * (ends.shape[1] - 1), [1.0] + [0.0] * (ends.shape[1] - 1)))
+        elif bone in gathered:
+            i = gathered.index(bone)
+            bones.append(bone)
+            rows.append((int(starts[i]), list(ends[i]), list(weights[i])))
+    return (bones, np.array([r[0] for r in rows], dtype=np.intp), np.array([r[1] for r in rows], dtype=np.intp).reshape(len(rows), -1),
+            np.array([r[2] for r in rows], dtype=np.float64).reshape(len(rows), -1))
+
+
+@njit(cache=True, nogil=True)
+def _direction_degrees(src, points, starts, ends, weights, out):  # type: ignore[no-untyped-def]
+    """``out[f, m]``: the angle in degrees between source direction ``src[f, m]`` and the rig
+    bone's, from its start point to the weighted mean of its end points among ``points``."""
+    for f in range(src.shape[0]):
+        for m in range(src.shape[1]):
+            b = [0.0, 0.0, 0.0]
+            for c in range(3):
+                total = 0.0
+                for e in range(ends.shape[1]):
+                    if weights[m, e] != 0.0:
+                        total += points[f, ends[m, e], c] * weights[m, e]
+                b[c] = total - points[f, starts[m], c]
+            a0, a1, a2 = src[f, m, 0], src[f, m, 1], src[f, m, 2]
+            cos = (a0 * b[0] + a1 * b[1] + a2 * b[2]) / max(math.sqrt((a0 * a0 + a1 * a1 + a2 * a2) * (b[0] * b[0] + b[1] * b[1] + b[2] * b[2])), 1e-12)
+            out[f, m] = math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
 
 
 def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float) -> float:
