@@ -35,6 +35,7 @@ from . import reporting
 from .back import to_source
 from .character import Character, load_character
 from .geometry import bone_segments
+from .inputs import feet_planted
 from .mapping import (
     Mapping,
     best_preset,
@@ -157,9 +158,11 @@ class MapStage(Stage[MapConfig]):
         rig = load_rig(config.rig)
         mapping, scores = detect_mapping(source.skeleton, config, points=pose.points)
         segments = bone_segments(mapping, whole.points)  # every step below reads these
-        reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=float(source.frame_time_s), segments=segments)
-        segments = {bone: (s[dropped:], e[dropped:]) for bone, (s, e) in segments.items()}
-        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference, segments=segments)
+        dt = float(source.frame_time_s)
+        take = {bone: (s[dropped:], e[dropped:]) for bone, (s, e) in segments.items()}
+        planted = feet_planted(take, dt)  # the one contact definition, for the reference and the legs alike
+        reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=dt, segments=segments, planted=planted)
+        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference, segments=take, planted=planted)
         names = source.skeleton.names
         report: dict[str, Any] = {
             "preset": mapping.preset,
@@ -172,7 +175,7 @@ class MapStage(Stage[MapConfig]):
             "rig": config.rig,
             "scale_mode": config.scale,
             "scale": round(result.scale, 6),
-            **mapping_measures(source, mapping, result.motion, rig, source_points=pose.points, planted=result.planted, source_segments=segments),
+            **mapping_measures(source, mapping, result.motion, rig, source_points=pose.points, planted=result.planted, source_segments=take),
         }
         if scores:
             report["preset_scores"] = scores

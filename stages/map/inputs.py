@@ -19,7 +19,7 @@ from .geometry import Segments, bone_segments, rig_segments, spine_ratio, split_
 from .mapping import Mapping
 from .reference import Reference, SourcePose
 
-__all__ = ["RetargetInputs", "retarget_inputs"]
+__all__ = ["RetargetInputs", "retarget_inputs", "feet_planted"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -80,9 +80,10 @@ class RetargetInputs:
 
 
 def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Reference, *, frame_time_s: float, scale_to_source: bool,
-                    segments: Segments | None = None) -> RetargetInputs:
-    """The inputs of one clip's retarget (``segments``: the pose's :func:`~.geometry.bone_segments`,
-    when the caller has them)."""
+                    segments: Segments | None = None, planted: dict[str, np.ndarray] | None = None) -> RetargetInputs:
+    """The inputs of one clip's retarget (``segments``: the pose's :func:`~.geometry.bone_segments`;
+    ``planted``: side -> the frames its foot is planted (:func:`feet_planted`); each when the
+    caller has them)."""
     rest = rig_segments(rig)
     ratio_spine = spine_ratio(rest)
     plain = bone_segments(mapping, pose.points) if segments is None else segments
@@ -94,7 +95,7 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
         offsets = offsets / ratio
         rest = {b: (s / ratio, e / ratio) for b, (s, e) in rest.items()}
         ratio = 1.0
-    feet = {side: planted(source[f"{side}_foot"][0], frame_time_s) for side in ("left", "right")}
+    feet = feet_planted(source, frame_time_s) if planted is None else planted
     index = {b.name: i for i, b in enumerate(rig.bones)}
     frames = pose.points.shape[0]
     starts = np.zeros((frames, len(index), 3))
@@ -124,6 +125,12 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
         ends=ends,
         has_direction=has_direction,
     )
+
+
+def feet_planted(segments: Segments, frame_time_s: float) -> dict[str, np.ndarray]:
+    """Side -> the frames ``(F,)`` the source foot whose segments are ``segments`` is planted
+    (:func:`mocap.pipeline.contact.planted` of its ankle, the foot's start)."""
+    return {side: planted(segments[f"{side}_foot"][0], frame_time_s) for side in ("left", "right")}
 
 
 def eased(mask: np.ndarray, frames: int) -> np.ndarray:

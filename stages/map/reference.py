@@ -27,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from mocap.pipeline import contact
 from mocap.pipeline import rotations as rot
-from mocap.pipeline.contact import PLANTED_HEIGHT_M, percentile, planted
+from mocap.pipeline.contact import PLANTED_HEIGHT_M, percentile
 from mocap.pipeline.kinematics import end_site_positions, rest_pose, world_points
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.skeleton import Skeleton
@@ -179,12 +180,15 @@ class Reference:
     held: bool = False
 
 
-def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, frame_time_s: float, segments: Segments | None = None) -> Reference:
+def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, frame_time_s: float, segments: Segments | None = None,
+                   planted: dict[str, np.ndarray] | None = None) -> Reference:
     """The reference of a clip whose world pose is ``pose`` (leading reference frames included,
     ``leading`` of them): its last leading frame when it has some (a T-pose), else its best
     standing frame among the others. A foot's flat line is the held pose's, else its mean over the
     frames it stands flat (:func:`flat_frames`). ``segments``: the pose's
-    :func:`~.geometry.bone_segments`, when the caller has them."""
+    :func:`~.geometry.bone_segments`, when the caller has them; ``planted``: side -> the frames
+    after the leading ones its foot is planted (:func:`mocap.pipeline.contact.planted` of its
+    ankle), likewise."""
     points = pose.points
     frame = leading - 1 if leading else leading + standing_frame(points[leading:], mapping)
     hip = mapping.start("hip")
@@ -203,7 +207,8 @@ def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, fram
         start, end = segments[bone][0][leading:], segments[bone][1][leading:]
         line = segments[bone][1] - segments[bone][0]  # (F, 3)
         local = np.einsum("fji,fj->fi", level, line)  # in each frame's level hip axes
-        chosen = local[frame : frame + 1] if leading else local[leading:][flat_frames(start, end, frame_time_s)]
+        on = None if planted is None else planted.get(side)
+        chosen = local[frame : frame + 1] if leading else local[leading:][flat_frames(start, end, frame_time_s, planted=on)]
         mean = chosen.mean(axis=0)
         feet[side] = mean / max(float(np.linalg.norm(mean)), 1e-12)
     at = {bone: (s[frame], e[frame]) for bone, (s, e) in segments.items()}
@@ -221,21 +226,22 @@ def rest_reference(skeleton: Skeleton, mapping: Mapping) -> Reference:
 
 
 def clip_reference(pose: SourcePose, mapping: Mapping, skeleton: Skeleton, *, leading: int = 0, frame_time_s: float,
-                   segments: Segments | None = None) -> Reference:
+                   segments: Segments | None = None, planted: dict[str, np.ndarray] | None = None) -> Reference:
     """The reference of a clip: :func:`rest_reference` where the mapping says the zero pose is
     the rig's, else :func:`take_reference`."""
     if mapping.rest_is_reference:
         return rest_reference(skeleton, mapping)
-    return take_reference(pose, mapping, leading=leading, frame_time_s=frame_time_s, segments=segments)
+    return take_reference(pose, mapping, leading=leading, frame_time_s=frame_time_s, segments=segments, planted=planted)
 
 
-def flat_frames(ankle: np.ndarray, toe: np.ndarray, frame_time_s: float) -> np.ndarray:
+def flat_frames(ankle: np.ndarray, toe: np.ndarray, frame_time_s: float, *, planted: np.ndarray | None = None) -> np.ndarray:
     """The frames ``(K,)`` on which a foot stands flat, from its ankle and toe end ``(F, 3)``: the
     frames it is planted (:func:`mocap.pipeline.contact.planted`) when there are a few; else (a
     run's feet are never that slow) those its ankle and toe are both within
     :data:`~mocap.pipeline.contact.PLANTED_HEIGHT_M` of their low heights (a heel strike or a
-    toe-off lifts one of them); else the one nearest to that."""
-    on = np.flatnonzero(planted(ankle, frame_time_s))
+    toe-off lifts one of them); else the one nearest to that. ``planted``: the planted frames
+    ``(F,)``, when the caller has them."""
+    on = np.flatnonzero(contact.planted(ankle, frame_time_s) if planted is None else planted)
     if on.size >= _FEW:
         return on
     low_ankle, low_toe = percentile(ankle[:, 1], 5.0), percentile(toe[:, 1], 5.0)

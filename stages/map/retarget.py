@@ -60,17 +60,18 @@ class Retargeted:
 
 def retarget(
     source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: bool = False, pose: SourcePose | None = None, reference: Reference | None = None,
-    segments: Segments | None = None,
+    segments: Segments | None = None, planted: dict[str, np.ndarray] | None = None,
 ) -> Retargeted:
     """The source motion on the rig (see the module docstring). ``pose``: the source's world pose
     when the caller has it (:func:`~.reference.source_pose`); ``reference``: the standing reference
     to measure its turns from (:func:`~.reference.take_reference`; default: taken from the clip);
-    ``segments``: the pose's :func:`~.geometry.bone_segments`, when the caller has them."""
+    ``segments``: the pose's :func:`~.geometry.bone_segments`, and ``planted``: side -> the frames
+    its source foot is planted (:func:`~.inputs.feet_planted`), when the caller has them."""
     pose = source_pose(source) if pose is None else pose
     dt = float(source.frame_time_s)
     if reference is None:
         reference = clip_reference(pose, mapping, source.skeleton, frame_time_s=dt)
-    inputs = retarget_inputs(pose, mapping, rig, reference, frame_time_s=dt, scale_to_source=scale_to_source, segments=segments)
+    inputs = retarget_inputs(pose, mapping, rig, reference, frame_time_s=dt, scale_to_source=scale_to_source, segments=segments, planted=planted)
     aims = aim_bones(inputs)
     legs = place_legs(inputs, aims)
     projected = project(inputs, aims, legs)
