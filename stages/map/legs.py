@@ -18,19 +18,19 @@ Shapes: ``F`` frames, ``B`` rig bones; world rotations ``(F, B, 3, 3)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from mocap.pipeline import kernels as k
-from mocap.pipeline.contact import horizontal_speed, percentile
+from mocap.pipeline.contact import percentile
 from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
 from .aims import Aims, _const_m, _get_m, _set_m
 from .feet import sole_height
-from .geometry import unit
 from .inputs import RetargetInputs
 
 __all__ = ["Legs", "place_legs", "two_bone", "joint_specs", "PLANTED_FOLLOW", "SWING_CLEARANCE_M"]
@@ -106,39 +106,77 @@ def place_legs(inputs: RetargetInputs, aims: Aims) -> Legs:
     stance = np.concatenate([lowest[side][inputs.planted[side]] for side in lowest])
     floor = np.minimum(lowest["left"], lowest["right"])
     lift = -float(np.median(stance)) if stance.size >= 5 else -percentile(floor, 2.0)
-    follow = np.zeros((inputs.frames, 2))
-    for n, side in enumerate(("left", "right")):
-        ankles[:, n, 1] += lift
-        # A foot moving over the floor clears it (SWING_CLEARANCE_M at a walking foot's speed):
-        # a foot that skims the floor while it travels is a sliding foot in physics, and the
-        # friction that stops it stops the body. A foot still through the floor is raised too.
-        clearance = SWING_CLEARANCE_M * np.clip((horizontal_speed(ankles[:, n], dt) - 0.3) / 0.5, 0.0, 1.0)
-        clearance = np.convolve(np.concatenate((np.full(3, clearance[0]), clearance, np.full(3, clearance[-1]))), np.ones(7) / 7.0, mode="valid")
-        ankles[:, n, 1] -= np.minimum(0.0, lowest[side] + lift - clearance)
-        # The ankle the legs reach for: where the source's thigh and shin directions put it on the
-        # rig's legs, and on planted frames halfway to where the (scaled) source's ankle is. With
-        # other leg proportions the two differ most where the knee bends most (a kneel, a squat):
-        # aiming at the source's ankle alone bent the rig's thigh 30 degrees off the source's there,
-        # aiming at its directions alone let planted feet slide.
-        if inputs.direction(f"{side}_upper_leg") is not None and inputs.direction(f"{side}_lower_leg") is not None:
-            follow[:, n] = 1.0 - (1.0 - PLANTED_FOLLOW) * inputs.eased[side]
-        else:
-            follow[:, n] = -1.0  # no directions to follow: the ankle as it is
-    legs = np.array([[index[f"{s}_upper_leg"], index[f"{s}_lower_leg"], index[f"{s}_foot"]] for s in ("left", "right")], dtype=np.int64)
-    src_hips = 0.5 * (src["left_upper_leg"][0] + src["right_upper_leg"][0]) * inputs.ratio
-    rig_hips = 0.5 * (offsets[index["left_upper_leg"]] + offsets[index["right_upper_leg"]])
+    # A foot moving over the floor clears it (SWING_CLEARANCE_M at a walking foot's speed): a
+    # foot that skims the floor while it travels is a sliding foot in physics, and the friction
+    # that stops it stops the body. A foot still through the floor is raised too.
+    # The ankle the legs reach for: where the source's thigh and shin directions put it on the
+    # rig's legs, and on planted frames halfway to where the (scaled) source's ankle is. With
+    # other leg proportions the two differ most where the knee bends most (a kneel, a squat):
+    # aiming at the source's ankle alone bent the rig's thigh 30 degrees off the source's there,
+    # aiming at its directions alone let planted feet slide.
+    legs = _leg_bones(rig)
+    follow = np.empty((inputs.frames, 2))
     directions = np.zeros((inputs.frames, 2, 2, 3))
-    for n, side in enumerate(("left", "right")):
-        for m, part in enumerate(("upper_leg", "lower_leg")):
-            d = inputs.direction(f"{side}_{part}")
-            if d is not None:
-                directions[:, n, m] = unit(d)
-    rest_frames = np.array([[aims.rest_frames[legs[n, m]] for m in range(2)] for n in range(2)])
+    src_hips = np.empty((inputs.frames, 3))
+    _leg_targets(ankles, np.stack((lowest["left"], lowest["right"])), lift, dt, np.stack((inputs.eased["left"], inputs.eased["right"])),
+                 inputs.starts, inputs.ends, inputs.has_direction, legs, inputs.ratio, follow, directions, src_hips)
+    rig_hips = 0.5 * (offsets[index["left_upper_leg"]] + offsets[index["right_upper_leg"]])
+    rest_frames = aims.rest_frames[legs[:, :2]]
     specs = joint_specs(rig)
     root = np.empty((inputs.frames, 3))
     _legs_frames(world, aims.normals[:, 2:4], ankles, follow, directions, src_hips, rig_hips, lift, legs, index["hip"], offsets, rest_frames,
                  specs.count, specs.axes, specs.lower, specs.upper, specs.letters, specs.signs, specs.low, specs.high, root)
     return Legs(root=root, ankles=ankles, world=world)
+
+
+@per_object()
+def _leg_bones(rig: Rig) -> np.ndarray:
+    """``(2, 3)`` the upper leg, lower leg and foot of the left and the right leg."""
+    index = {b.name: i for i, b in enumerate(rig.bones)}
+    return np.array([[index[f"{s}_upper_leg"], index[f"{s}_lower_leg"], index[f"{s}_foot"]] for s in ("left", "right")], dtype=np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _leg_targets(ankles, lowest, lift, frame_time_s, eased, starts, ends, has_direction, legs, ratio, follow, directions, src_hips):  # type: ignore[no-untyped-def]
+    """The clip's leg targets, in place: ``ankles`` ``(F, 2, 3)`` lifted by ``lift`` and, where a
+    sole (``lowest`` ``(2, F)``, before the lift) would be under its swing clearance, raised to
+    it; how far each leg follows the source's directions (``follow`` ``(F, 2)``, -1 for a leg
+    without them), those directions made unit (``directions`` ``(F, 2, 2, 3)``), and the middle
+    of the source's (scaled) hip joints (``src_hips`` ``(F, 3)``)."""
+    frames = ankles.shape[0]
+    speed = np.zeros(frames)
+    clearance = np.empty(frames)
+    for n in range(2):
+        for f in range(1, frames):  # contact.horizontal_speed
+            a = ankles[f, n, 0] - ankles[f - 1, n, 0]
+            b = ankles[f, n, 2] - ankles[f - 1, n, 2]
+            speed[f] = math.sqrt(a * a + b * b) / frame_time_s
+        if frames > 1:
+            speed[0] = speed[1]
+        for f in range(frames):
+            clearance[f] = SWING_CLEARANCE_M * min(max((speed[f] - 0.3) / 0.5, 0.0), 1.0)
+        for f in range(frames):  # a running mean over 7 frames, the ends held
+            total = 0.0
+            for j in range(-3, 4):
+                total += clearance[min(max(f + j, 0), frames - 1)] * (1.0 / 7.0)
+            ankles[f, n, 1] += lift
+            ankles[f, n, 1] -= min(0.0, lowest[n, f] + lift - total)
+        upper, lower = legs[n, 0], legs[n, 1]
+        follows = has_direction[upper] and has_direction[lower]
+        for f in range(frames):
+            follow[f, n] = 1.0 - (1.0 - PLANTED_FOLLOW) * eased[n, f] if follows else -1.0
+        for m in range(2):
+            b = legs[n, m]
+            if not has_direction[b]:
+                continue
+            for f in range(frames):
+                d = (ends[f, b, 0] - starts[f, b, 0], ends[f, b, 1] - starts[f, b, 1], ends[f, b, 2] - starts[f, b, 2])
+                size = max(math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), 1e-12)
+                for c in range(3):
+                    directions[f, n, m, c] = d[c] / size
+    for f in range(frames):
+        for c in range(3):
+            src_hips[f, c] = 0.5 * (starts[f, legs[0, 0], c] + starts[f, legs[1, 0], c]) * ratio
 
 
 def two_bone(hip: np.ndarray, ankle: np.ndarray, normal: np.ndarray, l1: float, l2: float) -> tuple[np.ndarray, np.ndarray]:
