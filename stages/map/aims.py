@@ -29,15 +29,7 @@ from mocap.pipeline import kernels as k
 from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
-from .geometry import (
-    axes_frame,
-    bend_reference,
-    bone_segments,
-    cross,
-    neutral_turn,
-    rig_segments,
-    unit,
-)
+from .geometry import axes_frame, bend_reference, bone_segments, neutral_turn, rig_segments, unit
 from .inputs import RetargetInputs
 
 __all__ = ["Aims", "aim_bones", "LIMBS", "TIPS"]
@@ -147,31 +139,18 @@ def aim_bones(inputs: RetargetInputs) -> Aims:
             # under the toes, a source's to its toe joint or tip (higher), and matching those would
             # stand the rig on its heels. Both stand flat there, so this keeps the soles flat.
             rest_frames[frames.limbs[n, 2]] = axes_frame(hip_rest_axes @ inputs.reference.feet[side], frames.n_rest[n])
-    turns = np.zeros((bones, 3, 3))
-    turns[:, [0, 1, 2], [0, 1, 2]] = 1.0
     base = _neutral_points(inputs)
-    at = bone_segments(mapping, base, spine_ratio=inputs.spine_ratio) if inputs.reference.held else inputs.source
-    # The two spine bones turn as the source's lower and upper spine do from the neutral pose,
-    # where both lie along its hips-to-neck line: a spine that is curved when standing (Character
-    # Creator's, 24 degrees between its lumbar and thoracic parts) stands the rig's up straight
-    # there instead of bending its chest past the limits on every frame.
-    at_left = {part: unit(at[f"left_{part}"][0] - at[f"right_{part}"][0]) for part in ("upper_leg", "upper_arm")}
-    chord = base[:, mapping.start("neck")] - base[:, mapping.start("hip")]
-    for bone, sec in (("hip_to_torso", at_left["upper_leg"] + at_left["upper_arm"]), ("torso", at_left["upper_arm"])):
-        if bone in at:
-            turns[index[bone]] = neutral_turn(at[bone][1] - at[bone][0], chord, sec)
-    # A hand turns as the source's does from the neutral pose, where it lies along its forearm: a
-    # source whose palm line sits 25 degrees off its forearm's on the mean (Character Creator's)
-    # bends the rig's wrist by what it bends from there. (The arms' segments are the same with the
-    # spine split or not.)
-    for upper, lower in LIMBS[:2]:
-        tip = TIPS[lower]
-        if all(b in at for b in (tip, lower, upper)):
-            along, hand, arm = (at[b][1] - at[b][0] for b in (lower, tip, upper))
-            plane = cross(arm, along)
-            weak = np.linalg.norm(plane, axis=-1) < 0.2 * np.linalg.norm(along, axis=-1) * np.linalg.norm(arm, axis=-1)
-            plane = np.where(weak[:, None], cross(along, chord), plane)
-            turns[index[tip]] = neutral_turn(hand, along, plane)
+    if inputs.reference.held:
+        at = bone_segments(mapping, base, spine_ratio=inputs.spine_ratio)
+        starts, ends = np.zeros((len(base), bones, 3)), np.zeros((len(base), bones, 3))
+        for bone, (s, e) in at.items():
+            starts[:, index[bone]], ends[:, index[bone]] = s, e
+    else:
+        at, starts, ends = inputs.source, inputs.starts, inputs.ends
+    present = np.array([b.name in at for b in rig.bones])
+    chord = np.ascontiguousarray(base[:, mapping.start("neck")] - base[:, mapping.start("hip")])
+    turns = np.empty((bones, 3, 3))
+    _neutral_turns(starts, ends, present, chord, frames.trunk, frames.sides, frames.limbs, turns)
     # The pelvis turns as the source's hips joint does from the standing reference (the hips-to-
     # chest line would add the lumbar spine's bend to it), from the reference's hip axes.
     pelvis = inputs.reference.pelvis @ hip_rest_axes.T
@@ -183,6 +162,64 @@ def aim_bones(inputs: RetargetInputs) -> Aims:
     _aim_frames(inputs.starts, inputs.ends, inputs.has_direction, frames.parents, frames.trunk, frames.sides, frames.limbs, spine_up, hip_rotation,
                 pelvis, rest_frames, turns, frames.rest_dirs, frames.n_rest, world, normals)
     return Aims(world=world, normals=normals, hip_rest_axes=hip_rest_axes, rest_frames=rest_frames, n_rest=frames.n_rest)
+
+
+@njit(cache=True, nogil=True)
+def _neutral_turns(starts, ends, present, chord, trunk, sides, limbs, turns):  # type: ignore[no-untyped-def]
+    """Each bone's turn ``(B, 3, 3)`` from the neutral frames (identity but for the spine bones
+    and the hands), from the source segments ``(N, B, 3)`` there (``present``: the bones mapped)
+    and the hips-to-neck line ``chord`` ``(N, 3)``.
+
+    The two spine bones turn as the source's lower and upper spine do from the neutral pose,
+    where both lie along its hips-to-neck line: a spine that is curved when standing (Character
+    Creator's, 24 degrees between its lumbar and thoracic parts) stands the rig's up straight there
+    instead of bending its chest past the limits on every frame. A hand turns as the source's does
+    from the neutral pose, where it lies along its forearm: a source whose palm line sits 25
+    degrees off its forearm's on the mean (Character Creator's) bends the rig's wrist by what it
+    bends from there. (The arms' segments are the same with the spine split or not.)"""
+    frames = starts.shape[0]
+    for b in range(turns.shape[0]):
+        for r in range(3):
+            for c in range(3):
+                turns[b, r, c] = 1.0 if r == c else 0.0
+    d = np.empty((frames, 3))
+    w = np.empty((frames, 3))
+    s = np.empty((frames, 3))
+    for n in (1, 2):  # hip_to_torso, torso
+        b = trunk[n]
+        if not present[b]:
+            continue
+        for f in range(frames):
+            legs = k.unit(k.sub(_vec(starts, f, sides[0]), _vec(starts, f, sides[1])))
+            arms = k.unit(k.sub(_vec(starts, f, sides[2]), _vec(starts, f, sides[3])))
+            sec = k.add(legs, arms) if n == 1 else arms
+            for c in range(3):
+                d[f, c] = ends[f, b, c] - starts[f, b, c]
+                w[f, c] = chord[f, c]
+                s[f, c] = sec[c]
+        _set_turn(turns, b, neutral_turn(d, w, s))
+    for n in range(2):  # the arms
+        upper, lower, tip = limbs[n, 0], limbs[n, 1], limbs[n, 2]
+        if not (present[upper] and present[lower] and present[tip]):
+            continue
+        for f in range(frames):
+            along = k.sub(_vec(ends, f, lower), _vec(starts, f, lower))
+            arm = k.sub(_vec(ends, f, upper), _vec(starts, f, upper))
+            plane = k.cross(arm, along)
+            if k.norm(plane) < 0.2 * k.norm(along) * k.norm(arm):
+                plane = k.cross(along, (chord[f, 0], chord[f, 1], chord[f, 2]))
+            for c in range(3):
+                d[f, c] = ends[f, tip, c] - starts[f, tip, c]
+                w[f, c] = along[c]
+                s[f, c] = plane[c]
+        _set_turn(turns, tip, neutral_turn(d, w, s))
+
+
+@njit(cache=True, nogil=True)
+def _set_turn(turns, b, m):  # type: ignore[no-untyped-def]
+    for r in range(3):
+        for c in range(3):
+            turns[b, r, c] = m[r, c]
 
 
 @njit(cache=True, nogil=True)

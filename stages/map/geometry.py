@@ -23,7 +23,6 @@ from .topology import rest_points
 __all__ = [
     "segment_points",
     "unit",
-    "cross",
     "angle",
     "axes_frame",
     "bone_segments",
@@ -44,17 +43,6 @@ def unit(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
     return v / np.maximum(n, 1e-12)
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` of directions ``(..., 3)``, the same values, without its per-call overhead
-    (a fifth of a millisecond on a clip's frames)."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
 
 
 def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -273,21 +261,12 @@ def swing(start: np.ndarray, end: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v * cos + np.cross(k, v) * sin + k * np.sum(k * v, axis=-1, keepdims=True) * (1.0 - cos)
 
 
-def neutral_turn(direction: np.ndarray, wanted: np.ndarray, secondary: np.ndarray) -> np.ndarray:
+@njit(cache=True, nogil=True)
+def neutral_turn(direction, wanted, secondary):  # type: ignore[no-untyped-def]
     """The turn ``(3, 3)``, in a bone's frame (its direction first), that takes its source
     ``direction`` ``(N, 3)`` on the neutral frames to where the rig has it there, along ``wanted``
     ``(N, 3)``: the mean of the frames' turns (secondary directions ``(N, 3)`` fix their twist),
-    made a rotation (the nearest, by SVD)."""
-    arrays = [np.asarray(v, dtype=np.float64) for v in (direction, wanted, secondary)]
-    if not arrays[0].shape == arrays[1].shape == arrays[2].shape:
-        shape = np.broadcast_shapes(*(a.shape for a in arrays))
-        arrays = [np.broadcast_to(a, shape) for a in arrays]
-    d, w, s = (np.ascontiguousarray(a).reshape(-1, 3) for a in arrays)
-    return _mean_turn(d, w, s)
-
-
-@njit(cache=True, nogil=True)
-def _mean_turn(direction, wanted, secondary):  # type: ignore[no-untyped-def]
+    made a rotation (the nearest, by SVD). Compiled; the arrays are float64."""
     total = np.zeros((3, 3))
     _turn_sum(direction, wanted, secondary, total)
     u, _, vt = np.linalg.svd(total / direction.shape[0])
