@@ -317,17 +317,24 @@ def forward_kinematics_kernel(parents, local_rot, local_pos, world_pos, world_ro
     """World positions ``(F, J, 3)`` and rotations ``(F, J, 4)`` into ``world_pos`` and
     ``world_rot`` from local rotations ``(F, J, 4)`` and translations ``(F, J, 3)``; parents come
     before their children."""
+    root = local_pos[:, 0]
     for f in range(local_rot.shape[0]):
-        _chain_frame(f, parents, local_rot, local_pos, world_pos, world_rot)
+        _chain_frame(f, parents, local_rot, local_pos, root, world_pos, world_rot)
 
 
 @njit(**_JIT)
-def _chain_frame(f, parents, local_rot, local_pos, world_pos, world_rot):  # type: ignore[no-untyped-def]
-    """Frame ``f`` of :func:`forward_kinematics_kernel`; ``world_pos`` may hold more rows than
-    joints (the end sites after them)."""
+def _chain_frame(f, parents, local_rot, local_pos, root, world_pos, world_rot):  # type: ignore[no-untyped-def]
+    """Frame ``f`` of :func:`forward_kinematics_kernel`: the root (joint 0) at ``root[f]``, the
+    other joints at ``local_pos`` ``(F, J, 3)`` from their parents, or ``(1, J, 3)`` when every
+    frame has the same offsets; ``world_pos`` may hold more rows than joints (the end sites after
+    them)."""
+    row = f if local_pos.shape[0] > 1 else 0
     for j in range(local_rot.shape[1]):
         q = (local_rot[f, j, 0], local_rot[f, j, 1], local_rot[f, j, 2], local_rot[f, j, 3])
-        t = (local_pos[f, j, 0], local_pos[f, j, 1], local_pos[f, j, 2])
+        if j == 0:
+            t = (root[f, 0], root[f, 1], root[f, 2])
+        else:
+            t = (local_pos[row, j, 0], local_pos[row, j, 1], local_pos[row, j, 2])
         p = parents[j]
         if p >= 0:
             pq = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])
@@ -353,13 +360,14 @@ def end_sites_kernel(world_pos, world_rot, site_parents, site_offsets, out):  # 
 
 
 @njit(**_JIT)
-def world_points_kernel(parents, local_rot, local_pos, site_parents, site_offsets, points, world_rot):  # type: ignore[no-untyped-def]
+def world_points_kernel(parents, local_rot, local_pos, root, site_parents, site_offsets, points, world_rot):  # type: ignore[no-untyped-def]
     """:func:`forward_kinematics_kernel` and :func:`end_sites_kernel` in one pass: world joint
     positions then end sites into ``points`` ``(F, J + E, 3)``, world rotations into
-    ``world_rot`` ``(F, J, 4)``."""
+    ``world_rot`` ``(F, J, 4)``; the root at ``root`` ``(F, 3)``, the other joints
+    ``local_pos`` ``(F, J, 3)`` or ``(1, J, 3)`` from their parents."""
     joints = local_rot.shape[1]
     for f in range(local_rot.shape[0]):
-        _chain_frame(f, parents, local_rot, local_pos, points, world_rot)
+        _chain_frame(f, parents, local_rot, local_pos, root, points, world_rot)
         for e in range(site_parents.shape[0]):
             p = site_parents[e]
             q = (world_rot[f, p, 0], world_rot[f, p, 1], world_rot[f, p, 2], world_rot[f, p, 3])

@@ -53,8 +53,9 @@ def world_points(motion: Motion) -> tuple[FloatArray, FloatArray]:
     frames, joints = rotations.shape[0], skeleton.num_joints
     points = np.empty((frames, joints + len(skeleton.end_site_parents), 3))
     world_rot = np.empty((frames, joints, 4))
-    world_points_kernel(np.asarray(skeleton.parents, dtype=np.int64), rotations, np.ascontiguousarray(motion.joint_translations_m(), dtype=np.float64),
-                        np.asarray(skeleton.end_site_parents, dtype=np.int64),
+    offsets = skeleton.offsets_m[None] if motion.local_translations_m is None else motion.local_translations_m  # the root row is not read
+    world_points_kernel(np.asarray(skeleton.parents, dtype=np.int64), rotations, np.ascontiguousarray(offsets, dtype=np.float64),
+                        np.ascontiguousarray(motion.root_translation_m, dtype=np.float64), np.asarray(skeleton.end_site_parents, dtype=np.int64),
                         np.ascontiguousarray(skeleton.end_site_offsets_m, dtype=np.float64).reshape(-1, 3), points, world_rot)
     return points, world_rot
 

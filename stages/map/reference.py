@@ -193,26 +193,29 @@ def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, fram
     frame = leading - 1 if leading else leading + standing_frame(points[leading:], mapping)
     hip = mapping.start("hip")
     segments = bone_segments(mapping, points) if segments is None else segments
-    up, left = segments["hip"][1] - segments["hip"][0], segments["left_upper_leg"][0] - segments["right_upper_leg"][0]
-    pelvis = rot.to_matrix(pose.rotations[frame, hip]).T @ axes_frame(up[frame], left[frame])
+    def left(frames: np.ndarray | int) -> np.ndarray:
+        return segments["left_upper_leg"][0][frames] - segments["right_upper_leg"][0][frames]
+
+    up = segments["hip"][1][frame] - segments["hip"][0][frame]
+    pelvis = rot.to_matrix(pose.rotations[frame, hip]).T @ axes_frame(up, left(frame))
     # A flat foot's line as it lies on the floor, turned with the hips about the vertical only: the
     # rig stands it so under an upright pelvis and a vertical shin (a run's stance has the pelvis
     # tipped 20 degrees forward; the foot's line in the pelvis' own axes would tip with it).
-    level = axes_frame(np.broadcast_to(np.array([0.0, 1.0, 0.0]), left.shape), left)
     feet = {}
     for side in ("left", "right"):
         bone = f"{side}_foot"
         if bone not in segments:
             continue
         start, end = segments[bone][0][leading:], segments[bone][1][leading:]
-        line = segments[bone][1] - segments[bone][0]  # (F, 3)
-        local = np.einsum("fji,fj->fi", level, line)  # in each frame's level hip axes
         on = None if planted is None else planted.get(side)
-        chosen = local[frame : frame + 1] if leading else local[leading:][flat_frames(start, end, frame_time_s, planted=on)]
-        mean = chosen.mean(axis=0)
+        chosen = np.array([frame]) if leading else leading + flat_frames(start, end, frame_time_s, planted=on)
+        line = segments[bone][1][chosen] - segments[bone][0][chosen]  # (K, 3)
+        sideways = left(chosen)
+        level = axes_frame(np.broadcast_to(np.array([0.0, 1.0, 0.0]), sideways.shape), sideways)
+        mean = np.einsum("fji,fj->fi", level, line).mean(axis=0)  # in each frame's level hip axes
         feet[side] = mean / max(float(np.linalg.norm(mean)), 1e-12)
-    at = {bone: (s[frame], e[frame]) for bone, (s, e) in segments.items()}
-    legs = [sum(float(np.linalg.norm(at[b][1] - at[b][0])) for b in (f"{side}_upper_leg", f"{side}_lower_leg") if b in at) for side in ("left", "right")]
+    legs = [sum(float(np.linalg.norm(segments[b][1][frame] - segments[b][0][frame])) for b in (f"{side}_upper_leg", f"{side}_lower_leg") if b in segments)
+            for side in ("left", "right")]
     leg = 0.5 * (legs[0] + legs[1])
     return Reference(frame=int(frame), pelvis=pelvis, feet=feet, leg_m=leg, points=points[frame].copy(), held=leading > 0)
 
