@@ -26,7 +26,7 @@ __all__ = [
     "dot", "cross", "add", "sub", "scale", "norm", "unit", "angle",
     "qmul", "qconj", "qrot", "qnormalize", "q_from_axis_angle", "q_to_m", "m_to_q",
     "mv", "mtv", "mm", "mtm", "axes_frame",
-    "euler_split", "joint_spec", "joint_angles", "compose_angles", "forward_kinematics_kernel", "end_sites_kernel", "world_points_kernel",
+    "euler_split", "joint_spec", "bone_angles", "bone_compose", "forward_kinematics_kernel", "end_sites_kernel", "world_points_kernel",
     "horizontal_speed_kernel",
 ]
 
@@ -264,7 +264,7 @@ def _outside(a, low, high):  # type: ignore[no-untyped-def]
 
 
 def joint_spec(axes: AnyArray, lower: AnyArray, upper: AnyArray) -> tuple[AnyArray, AnyArray, AnyArray, AnyArray]:
-    """A joint's Euler order, signs and limits in Euler terms, for :func:`joint_angles`, from its
+    """A joint's Euler order, signs and limits in Euler terms, for :func:`bone_angles`, from its
     DOF ``axes`` ``(K, 3)`` (signed coordinate axes, outermost first) and ``lower``/``upper``
     limits ``(K,)``: letters ``(3,)`` (0 X, 1 Y, 2 Z), signs ``(3,)``, low and high ``(3,)`` (a
     universal joint's dropped third angle limited to 0)."""
@@ -287,11 +287,19 @@ def joint_spec(axes: AnyArray, lower: AnyArray, upper: AnyArray) -> tuple[AnyArr
 
 
 @njit(**_JIT)
-def joint_angles(q, axis, letters, signs, low, high, count):  # type: ignore[no-untyped-def]
-    """The ``count`` (1 to 3) DOF angles of a local rotation ``q``, as a 3-tuple (unused entries
-    0): joints.split_angles with ``limits``. ``axis``: the hinge's axis (count 1); ``letters``,
-    ``signs``, ``low``, ``high``: from :func:`joint_spec`. Of the two Euler solutions the one
-    nearer the limits is taken."""
+def bone_angles(q, b, axes, letters, signs, low, high, count):  # type: ignore[no-untyped-def]
+    """The ``count[b]`` (1 to 3) DOF angles of bone ``b``'s local rotation ``q``, as a 3-tuple
+    (unused entries 0): joints.split_angles with ``limits``. Of the two Euler solutions the one
+    nearer the limits is taken. The rig's joint tables: ``axes`` ``(B, 3, 3)`` (a hinge's axis
+    first), ``letters``, ``signs``, ``low``, ``high`` ``(B, 3)`` from :func:`joint_spec`,
+    ``count`` ``(B,)``; they are read in place, since a frame loop that sliced them per bone paid
+    for every slice (a quarter of the map stage's projection)."""
+    return _angles(q, (axes[b, 0, 0], axes[b, 0, 1], axes[b, 0, 2]), (letters[b, 0], letters[b, 1], letters[b, 2]), (signs[b, 0], signs[b, 1], signs[b, 2]),
+                   (low[b, 0], low[b, 1], low[b, 2]), (high[b, 0], high[b, 1], high[b, 2]), count[b])
+
+
+@njit(**_JIT)
+def _angles(q, axis, letters, signs, low, high, count):  # type: ignore[no-untyped-def]
     if count == 1:
         twist = 2.0 * math.atan2(q[1] * axis[0] + q[2] * axis[1] + q[3] * axis[2], q[0])
         return (_wrap(twist), 0.0, 0.0)  # 2 atan2 lies in (-2 pi, 2 pi]
@@ -303,11 +311,12 @@ def joint_angles(q, axis, letters, signs, low, high, count):  # type: ignore[no-
 
 
 @njit(**_JIT)
-def compose_angles(angles, axes, count):  # type: ignore[no-untyped-def]
-    """The local rotation of DOF ``angles`` (3-tuple) about ``axes`` ``(count, 3)``, outermost first."""
+def bone_compose(angles, b, axes, count):  # type: ignore[no-untyped-def]
+    """The local rotation of DOF ``angles`` (3-tuple) about bone ``b``'s axes ``axes[b]``
+    (``(B, 3, 3)``, read in place), outermost first."""
     q = (1.0, 0.0, 0.0, 0.0)
-    for n in range(count):
-        q = qmul(q, q_from_axis_angle((axes[n, 0], axes[n, 1], axes[n, 2]), angles[n]))
+    for n in range(count[b]):
+        q = qmul(q, q_from_axis_angle((axes[b, n, 0], axes[b, n, 1], axes[b, n, 2]), angles[n]))
     return q
 
 

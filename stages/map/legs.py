@@ -29,7 +29,7 @@ from mocap.pipeline.contact import percentile
 from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
-from .aims import Aims, _const_m, _get_m, _set_m
+from .aims import Aims, _get_m, _set_m
 from .feet import sole_height
 from .inputs import RetargetInputs
 
@@ -211,7 +211,7 @@ def _tilt(world, f, hip, thighs, dof, count, axes, lower, upper, letters, signs,
     for t in range(2):
         b = thighs[t]
         local = k.m_to_q(k.mtm(pelvis, _get_m(world, f, b)))
-        a = k.joint_angles(local, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
+        a = k.bone_angles(local, b, axes, letters, signs, low, high, count)
         over = (max(a[dof] - upper[b, dof], 0.0) + min(a[dof] - lower[b, dof], 0.0)) * (
             axes[b, dof, 0] * reference[0] + axes[b, dof, 1] * reference[1] + axes[b, dof, 2] * reference[2])
         if abs(over) > abs(excess):
@@ -254,8 +254,8 @@ def _legs_frames(world, normals, ankles, follow, directions, src_hips, rig_hips,
                     ankle = k.add(ankle, k.scale(k.sub(reach, ankle), w))
                 normal = (normals[f, n, 0], normals[f, n, 1], normals[f, n, 2])
                 thigh, shin = _two_bone(hip_joint, ankle, normal, l1, l2)
-                _set_m(world, f, up_b, k.mmt(k.axes_frame(thigh, normal), _const_m(rest_frames[n], 0)))
-                _set_m(world, f, low_b, k.mmt(k.axes_frame(shin, normal), _const_m(rest_frames[n], 1)))
+                _set_m(world, f, up_b, k.mmt(k.axes_frame(thigh, normal), _get_m(rest_frames, n, 0)))
+                _set_m(world, f, low_b, k.mmt(k.axes_frame(shin, normal), _get_m(rest_frames, n, 1)))
                 for c in range(3):
                     reached[n, c] = ankle[c]
             for c in range(3):

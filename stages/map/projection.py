@@ -171,7 +171,7 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
     ``has_last``) at :data:`CONTINUITY`: twists far apart can leave the directions about as near,
     and choosing frame by frame flipped a dance's arm half a turn between two frames. Returns the
     rotation and its DOF angles (before clamping)."""
-    a = k.joint_angles(local, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
+    a = k.bone_angles(local, b, axes, letters, signs, low, high, count)
     if not _is_outside(a, lower, upper, b, count[b], tolerance):
         return local, a
     along = _row(rest_dirs, b)
@@ -184,9 +184,9 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
     best_cost = math.inf
     for t in range(twists.shape[1]):
         tried = k.qmul(local, (twists[b, t, 0], twists[b, t, 1], twists[b, t, 2], twists[b, t, 3]))
-        raw = k.joint_angles(tried, axes[b, 0], letters[b], signs[b], low[b], high[b], count[b])
+        raw = k.bone_angles(tried, b, axes, letters, signs, low, high, count)
         angles = _clip(raw, lower, upper, b)
-        done = k.compose_angles(angles, axes[b], count[b])
+        done = k.bone_compose(angles, b, axes, count)
         error = k.angle(k.qrot(done, along), wanted)
         seen = k.qrot(k.qconj(done), target)  # the child's target in the clamped bone's frame
         tt = k.sub(seen, k.scale(h, k.dot(seen, h)))
@@ -209,8 +209,8 @@ def _share(angles, composed, b, parent_q, child_target, c, pairs, count, axes, l
     ``composed``: the rotation of ``angles``."""
     out0, out1, out2 = angles[0], angles[1], angles[2]
     for step in range(3):
-        bone_q = k.qmul(parent_q, composed if step == 0 else k.compose_angles((out0, out1, out2), axes[b], count[b]))
-        child = k.joint_angles(k.qmul(k.qconj(bone_q), child_target), axes[c, 0], letters[c], signs[c], low[c], high[c], count[c])
+        bone_q = k.qmul(parent_q, composed if step == 0 else k.bone_compose((out0, out1, out2), b, axes, count))
+        child = k.bone_angles(k.qmul(k.qconj(bone_q), child_target), c, axes, letters, signs, low, high, count)
         moved = False
         for j in range(count[b]):
             m = pairs[b, j]
@@ -273,18 +273,18 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                     loc, angles = _untwist(loc, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high,
                                            _q(previous, 0, b), f > 0)
                 else:
-                    angles = k.joint_angles(loc, axes[b, 0], letters[b], signs[b], low[b], high[b], n)
+                    angles = k.bone_angles(loc, b, axes, letters, signs, low, high, count)
                 if _is_outside(angles, lower, upper, b, n, tolerance):
                     clamped[b] += 1
                 angles = _clip(angles, lower, upper, b)
-                kept = k.compose_angles(angles, axes[b], n)
+                kept = k.bone_compose(angles, b, axes, count)
                 for c in range(4):
                     previous[0, b, c] = kept[c]
                 loc = kept
                 c_b = taker[b]
                 if c_b >= 0:
                     angles = _share(angles, kept, b, parent_q, _q(world_q, f, c_b), c_b, pairs, count, axes, lower, upper, letters, signs, low, high)
-                    loc = k.compose_angles(angles, axes[b], n)
+                    loc = k.bone_compose(angles, b, axes, count)
             for c in range(4):
                 local_out[f, b, c] = loc[c]
             s = k.qmul(parent_q, loc)

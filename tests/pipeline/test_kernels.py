@@ -39,11 +39,17 @@ def test_joint_angles_match_split_angles_with_limits(axes: list[list[float]]) ->
     count = len(dof_axes)
     lower, upper = -np.linspace(0.5, 1.7, count), np.linspace(0.3, 1.5, count)
     expected = split_angles(QUATS[:, None], np.zeros(count, dtype=int), dof_axes, limits=(lower, upper))
-    letters, signs, low, high = k.joint_spec(dof_axes, lower, upper)
+    # the rig's joint tables, this joint as bone 1 of two
+    tables = [np.zeros((2, 3, 3)), np.zeros((2, 3), dtype=np.int64), np.ones((2, 3)), np.zeros((2, 3)), np.zeros((2, 3))]
+    tables[0][1, :count] = dof_axes
+    for table, row in zip(tables[1:], k.joint_spec(dof_axes, lower, upper)):
+        table[1] = row
+    axes_table, letters, signs, low, high = tables
+    counts = np.array([0, count], dtype=np.int64)
     for q, want in zip(QUATS, expected):
-        got = k.joint_angles(tuple(q), dof_axes[0], letters, signs, low, high, count)
+        got = k.bone_angles(tuple(q), 1, axes_table, letters, signs, low, high, counts)
         np.testing.assert_allclose(got[:count], want, atol=1e-9)
-        back = k.compose_angles(got, dof_axes, count)
+        back = k.bone_compose(got, 1, axes_table, counts)
         np.testing.assert_allclose(back, compose_angles(want[None], np.zeros(count, dtype=int), dof_axes, 1)[0, 0], atol=1e-9)
 
 
