@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 
 from mocap.pipeline import contact
+from mocap.pipeline import kernels as k
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.contact import PLANTED_HEIGHT_M, percentile
 from mocap.pipeline.kinematics import end_site_positions, rest_pose, world_points
@@ -209,15 +210,27 @@ def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, fram
         start, end = segments[bone][0][leading:], segments[bone][1][leading:]
         on = None if planted is None else planted.get(side)
         chosen = np.array([frame]) if leading else leading + flat_frames(start, end, frame_time_s, planted=on)
-        line = segments[bone][1][chosen] - segments[bone][0][chosen]  # (K, 3)
-        sideways = left(chosen)
-        level = axes_frame(np.broadcast_to(np.array([0.0, 1.0, 0.0]), sideways.shape), sideways)
-        mean = np.einsum("fji,fj->fi", level, line).mean(axis=0)  # in each frame's level hip axes
+        mean = np.empty(3)
+        _level_line(segments[bone][0], segments[bone][1], segments["left_upper_leg"][0], segments["right_upper_leg"][0], chosen.astype(np.int64), mean)
         feet[side] = mean / max(float(np.linalg.norm(mean)), 1e-12)
     legs = [sum(float(np.linalg.norm(segments[b][1][frame] - segments[b][0][frame])) for b in (f"{side}_upper_leg", f"{side}_lower_leg") if b in segments)
             for side in ("left", "right")]
     leg = 0.5 * (legs[0] + legs[1])
     return Reference(frame=int(frame), pelvis=pelvis, feet=feet, leg_m=leg, points=points[frame].copy(), held=leading > 0)
+
+
+@njit(cache=True, nogil=True)
+def _level_line(start, end, left, right, chosen, out):  # type: ignore[no-untyped-def]
+    """``out`` ``(3,)``: the mean over frames ``chosen`` of the line from ``start`` to ``end``
+    ``(F, 3)`` in that frame's level hip axes (up, then the hips' left-right line ``left`` -
+    ``right`` made level, then their cross)."""
+    total = (0.0, 0.0, 0.0)
+    for f in chosen:
+        level = k.axes_frame((0.0, 1.0, 0.0), (left[f, 0] - right[f, 0], left[f, 1] - right[f, 1], left[f, 2] - right[f, 2]))
+        line = (end[f, 0] - start[f, 0], end[f, 1] - start[f, 1], end[f, 2] - start[f, 2])
+        total = k.add(total, (k.dot(level[0], line), k.dot(level[1], line), k.dot(level[2], line)))
+    for c in range(3):
+        out[c] = total[c] / chosen.shape[0]
 
 
 def rest_reference(skeleton: Skeleton, mapping: Mapping) -> Reference:
