@@ -60,12 +60,18 @@ def sole_height_of(rig: Rig, side: str, ankle: np.ndarray, foot_rotation: np.nda
 @njit(cache=True, nogil=True)
 def _sole_heights_q(q, soles, ankle, out):  # type: ignore[no-untyped-def]
     for f in range(q.shape[0]):
-        w, x, y, z = q[f, 0], q[f, 1], q[f, 2], q[f, 3]
-        row = (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x))
-        low = math.inf
-        for c in range(soles.shape[0]):
-            low = min(low, row[0] * soles[c, 0] + row[1] * soles[c, 1] + row[2] * soles[c, 2])
-        out[f] = ankle[f, 1] + low
+        out[f] = ankle[f, 1] + _lowest_corner(q[f, 0], q[f, 1], q[f, 2], q[f, 3], soles)
+
+
+@njit(cache=True, nogil=True)
+def _lowest_corner(w, x, y, z, soles):  # type: ignore[no-untyped-def]
+    """The lowest height of the sole corners ``soles`` ``(C, 3)`` below the ankle, the foot turned
+    by ``(w, x, y, z)`` (the vertical row of its matrix, as rotations.to_matrix has it)."""
+    row = (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x))
+    low = math.inf
+    for c in range(soles.shape[0]):
+        low = min(low, row[0] * soles[c, 0] + row[1] * soles[c, 1] + row[2] * soles[c, 2])
+    return low
 
 
 @njit(cache=True, nogil=True)
@@ -85,17 +91,29 @@ def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, j
     (left, right) as well as the projected rig allows (``joint_pos`` ``(F, B, 3)``, world
     rotations ``solved`` ``(F, B, 4)``), easing in and out over a tenth of a second, and lifted
     where a sole is still below the floor."""
-    frames = len(root)
-    shift = np.zeros((frames, 3))
-    weight_sum = np.zeros(frames)
-    sole = np.full(frames, np.inf)
-    for n, side in enumerate(("left", "right")):
-        foot = inputs.index[f"{side}_foot"]
-        ankle = joint_pos[:, foot]
-        weight = inputs.eased[side]
-        miss = ankles[:, n] - ankle
-        shift[:, [0, 2]] += weight[:, None] * miss[:, [0, 2]]
-        weight_sum += weight
-        sole = np.minimum(sole, sole_height_of(inputs.rig, side, ankle, solved[:, foot]))
-    root = root + shift / np.maximum(weight_sum, 1.0)[:, None]
-    return root + np.maximum(0.0, -sole)[:, None] * np.array([0.0, 1.0, 0.0])
+    soles = _soles(inputs.rig)
+    out = np.empty_like(root)
+    _correct_feet(root, ankles, joint_pos, solved, np.array([inputs.index["left_foot"], inputs.index["right_foot"]], dtype=np.int64),
+                  np.stack((inputs.eased["left"], inputs.eased["right"])), soles["left"], soles["right"], out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _correct_feet(root, ankles, joint_pos, solved, feet, eased, soles_left, soles_right, out):  # type: ignore[no-untyped-def]
+    """:func:`correct_feet` frame by frame into ``out`` (``feet``: the two foot bones; ``eased``
+    ``(2, F)``: the feet's eased planted masks)."""
+    for f in range(root.shape[0]):
+        shift_x = shift_z = weight_sum = 0.0
+        sole = math.inf
+        for n in range(2):
+            b = feet[n]
+            weight = eased[n, f]
+            shift_x += weight * (ankles[f, n, 0] - joint_pos[f, b, 0])
+            shift_z += weight * (ankles[f, n, 2] - joint_pos[f, b, 2])
+            weight_sum += weight
+            low = _lowest_corner(solved[f, b, 0], solved[f, b, 1], solved[f, b, 2], solved[f, b, 3], soles_left if n == 0 else soles_right)
+            sole = min(sole, joint_pos[f, b, 1] + low)
+        weight_sum = max(weight_sum, 1.0)
+        out[f, 0] = root[f, 0] + shift_x / weight_sum
+        out[f, 1] = root[f, 1] + max(0.0, -sole)
+        out[f, 2] = root[f, 2] + shift_z / weight_sum
