@@ -175,7 +175,7 @@ class MapStage(Stage[MapConfig]):
             "rig": config.rig,
             "scale_mode": config.scale,
             "scale": round(result.scale, 6),
-            **mapping_measures(source, mapping, result.motion, rig, source_points=pose.points, planted=result.planted, source_segments=take),
+            **mapping_measures(source, mapping, result.motion, rig, source_points=pose.points, planted=result.planted),
         }
         if scores:
             report["preset_scores"] = scores

@@ -17,10 +17,10 @@ from mocap.pipeline.rig import Rig
 from mocap.pipeline.skeleton import Skeleton
 
 from .feet import sole_height_of
-from .geometry import Segments, bone_segments, segment_points
+from .geometry import segment_points
 from .mapping import Mapping, load_preset, resolve
 
-__all__ = ["MEASURED", "direction_errors", "mapping_measures", "planted_sliding"]
+__all__ = ["MEASURED", "mapping_measures", "planted_sliding"]
 
 #: The bones whose world directions are compared; "spine" runs from the hips to the neck.
 MEASURED = (
@@ -37,47 +37,34 @@ MEASURED = (
 )
 
 
-def _directions(mapping: Mapping, points: np.ndarray, segments: Segments | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The start and end points ``(F, 3)`` of each measured bone the mapping has."""
-    segments = bone_segments(mapping, points) if segments is None else segments
-    out = {b: segments[b] for b in MEASURED if b in segments}
-    hip, neck = mapping.start("hip"), mapping.start("neck")
-    if hip is not None and neck is not None:
-        out["spine"] = (points[..., hip, :], points[..., neck, :])
-    return out
-
-
-def direction_errors(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None = None,
-                     rig_points: np.ndarray | None = None, source_segments: Segments | None = None) -> dict[str, np.ndarray]:
-    """Angle ``(F,)`` in degrees between each measured rig bone and its source counterpart
-    (``source_points``, ``rig_points``: the two motions' :func:`world_positions`, when the caller
-    has them)."""
-    bones, degrees = _error_table(source, mapping, rig_motion, source_points, rig_points, source_segments)
-    return {bone: degrees[:, m] for m, bone in enumerate(bones)}
-
-
-def _error_table(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None, rig_points: np.ndarray | None,
-                 source_segments: Segments | None) -> tuple[list[str], np.ndarray]:
+def _error_table(source: Motion, mapping: Mapping, rig_motion: Motion, source_points: np.ndarray | None,
+                 rig_points: np.ndarray | None) -> tuple[list[str], np.ndarray]:
     """The measured bones both motions have, and their angles ``(F, M)`` in degrees."""
-    src = _directions(mapping, world_positions(source) if source_points is None else source_points, source_segments)
-    rig_bones, rig_starts, rig_ends, rig_weights = _rig_measured(rig_motion.skeleton)
-    bones = [bone for bone in rig_bones if bone in src]
+    src_bones, src_starts, src_ends, src_weights = _measured(mapping)
+    rig_bones, rig_starts, rig_ends, rig_weights = _measured(_rig_mapping(rig_motion.skeleton))
+    bones = [bone for bone in rig_bones if bone in src_bones]
     if not bones:
         return bones, np.zeros((source.num_frames, 0))
-    rows = np.array([rig_bones.index(bone) for bone in bones], dtype=np.intp)
-    a = np.stack([src[bone][1] for bone in bones], axis=-2) - np.stack([src[bone][0] for bone in bones], axis=-2)  # (F, M, 3)
-    points = np.ascontiguousarray(world_positions(rig_motion) if rig_points is None else rig_points, dtype=np.float64)
-    degrees = np.empty(a.shape[:2])
-    _direction_degrees(a, points, rig_starts[rows], rig_ends[rows], rig_weights[rows], degrees)
+    ours = np.array([src_bones.index(bone) for bone in bones], dtype=np.intp)
+    theirs = np.array([rig_bones.index(bone) for bone in bones], dtype=np.intp)
+    src = np.ascontiguousarray(world_positions(source) if source_points is None else source_points, dtype=np.float64)
+    rig_pos = np.ascontiguousarray(world_positions(rig_motion) if rig_points is None else rig_points, dtype=np.float64)
+    degrees = np.empty((len(src), len(bones)))
+    _direction_degrees(src, src_starts[ours], src_ends[ours], src_weights[ours], rig_pos, rig_starts[theirs], rig_ends[theirs], rig_weights[theirs], degrees)
     return bones, degrees
 
 
 @per_object()
-def _rig_measured(skeleton: Skeleton) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
-    """The measured bones of a rig skeleton, in :data:`MEASURED` order, with each one's start
-    point ``(M,)``, end points ``(M, E)`` and their weights ``(M, E)`` among its world points (as
+def _rig_mapping(skeleton: Skeleton) -> Mapping:
+    """The rig's own mapping of a rig skeleton (worked out once per skeleton)."""
+    return resolve(load_preset("rig18"), skeleton)
+
+
+@per_object(maxsize=64)
+def _measured(mapping: Mapping) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """The measured bones a mapping has, in :data:`MEASURED` order, with each one's start point
+    ``(M,)``, end points ``(M, E)`` and their weights ``(M, E)`` among the world points (as
     :func:`~.geometry.bone_segments` gathers them; the spine runs from the hips to the neck)."""
-    mapping = resolve(load_preset("rig18"), skeleton)
     gathered, starts, ends, weights = segment_points(mapping)
     hip, neck = mapping.start("hip"), mapping.start("neck")
     bones, rows = [], []
@@ -94,20 +81,28 @@ def _rig_measured(skeleton: Skeleton) -> tuple[list[str], np.ndarray, np.ndarray
 
 
 @njit(cache=True, nogil=True)
-def _direction_degrees(src, points, starts, ends, weights, out):  # type: ignore[no-untyped-def]
-    """``out[f, m]``: the angle in degrees between source direction ``src[f, m]`` and the rig
-    bone's, from its start point to the weighted mean of its end points among ``points``."""
+def _direction(points, f, start, ends, weights):  # type: ignore[no-untyped-def]
+    """A bone's direction on frame ``f``: from point ``start`` to the mean of points ``ends``
+    ``(E,)`` weighted by ``weights`` (zero weights unused)."""
+    out = [0.0, 0.0, 0.0]
+    for c in range(3):
+        total = 0.0
+        for e in range(ends.shape[0]):
+            if weights[e] != 0.0:
+                total += points[f, ends[e], c] * weights[e]
+        out[c] = total - points[f, start, c]
+    return out[0], out[1], out[2]
+
+
+@njit(cache=True, nogil=True)
+def _direction_degrees(src, src_starts, src_ends, src_weights, rig, rig_starts, rig_ends, rig_weights, out):  # type: ignore[no-untyped-def]
+    """``out[f, m]``: the angle in degrees between measured bone ``m``'s source direction (among
+    the source points ``src``) and the rig's (among ``rig``)."""
     for f in range(src.shape[0]):
-        for m in range(src.shape[1]):
-            b = [0.0, 0.0, 0.0]
-            for c in range(3):
-                total = 0.0
-                for e in range(ends.shape[1]):
-                    if weights[m, e] != 0.0:
-                        total += points[f, ends[m, e], c] * weights[m, e]
-                b[c] = total - points[f, starts[m], c]
-            a0, a1, a2 = src[f, m, 0], src[f, m, 1], src[f, m, 2]
-            cos = (a0 * b[0] + a1 * b[1] + a2 * b[2]) / max(math.sqrt((a0 * a0 + a1 * a1 + a2 * a2) * (b[0] * b[0] + b[1] * b[1] + b[2] * b[2])), 1e-12)
+        for m in range(out.shape[1]):
+            a0, a1, a2 = _direction(src, f, src_starts[m], src_ends[m], src_weights[m])
+            b0, b1, b2 = _direction(rig, f, rig_starts[m], rig_ends[m], rig_weights[m])
+            cos = (a0 * b0 + a1 * b1 + a2 * b2) / max(math.sqrt((a0 * a0 + a1 * a1 + a2 * a2) * (b0 * b0 + b1 * b1 + b2 * b2)), 1e-12)
             out[f, m] = math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
 
 
@@ -122,7 +117,7 @@ def planted_sliding(ankle: np.ndarray, planted: np.ndarray, frame_time_s: float)
 
 
 def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: Rig, *, source_points: np.ndarray | None = None,
-                     planted: dict[str, np.ndarray] | None = None, source_segments: Segments | None = None) -> dict[str, Any]:
+                     planted: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
     """The quality measures of a mapped clip, for ``report.json`` (``source_points``: the source's
     :func:`world_positions`; ``planted``: side -> the frames its source foot is planted; both
     worked out here when the caller does not have them)."""
@@ -130,7 +125,7 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     rig_points, rig_rot = world_points(rig_motion)
     skeleton = rig_motion.skeleton
     rig_pos = rig_points[:, : skeleton.num_joints]
-    bones, degrees = _error_table(source, mapping, rig_motion, src_points, rig_points, source_segments)
+    bones, degrees = _error_table(source, mapping, rig_motion, src_points, rig_points)
     means, maxes = degrees.mean(axis=0).tolist(), degrees.max(axis=0).tolist()  # (M,) each
     names = skeleton.names
     dt = float(source.frame_time_s)
