@@ -162,7 +162,7 @@ class MapStage(Stage[MapConfig]):
         take = {bone: (s[dropped:], e[dropped:]) for bone, (s, e) in segments.items()}
         planted = feet_planted(take, dt)  # the one contact definition, for the reference and the legs alike
         reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=dt, segments=segments, planted=planted)
-        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference, segments=take, planted=planted)
+        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference, planted=planted)
         names = source.skeleton.names
         report: dict[str, Any] = {
             "preset": mapping.preset,

@@ -22,6 +22,8 @@ from .topology import rest_points
 
 __all__ = [
     "segment_points",
+    "segments_by_bone",
+    "spine_split",
     "unit",
     "angle",
     "axes_frame",
@@ -90,7 +92,7 @@ def bone_segments(mapping: Mapping, points: np.ndarray, *, spine_ratio: float | 
     flat = np.ascontiguousarray(points).reshape(-1, points.shape[-2], 3)
     start = np.empty((len(flat), len(bones), 3))
     end = np.empty((len(flat), len(bones), 3))
-    _gather_segments(flat, starts, ends, weights, start, end)
+    _gather_segments(flat, starts, ends, weights, np.arange(len(bones)), start, end)
     start, end = start.reshape(shape + (len(bones), 3)), end.reshape(shape + (len(bones), 3))
     out = {bone: (start[..., i, :], end[..., i, :]) for i, bone in enumerate(bones)}
     return out if spine_ratio is None else split_spine(mapping, points, out, spine_ratio)
@@ -99,30 +101,61 @@ def bone_segments(mapping: Mapping, points: np.ndarray, *, spine_ratio: float | 
 def split_spine(mapping: Mapping, points: np.ndarray, segments: Segments, spine_ratio: float) -> Segments:
     """``segments`` (:func:`bone_segments` of ``points``) with the two spine bones split in the
     rig's proportions (``spine_ratio``: its hip_to_torso length over its torso length)."""
-    hip = mapping.start("hip")
-    if hip is None or "hip_to_torso" not in segments or "torso" not in segments:
+    if "hip_to_torso" not in segments or "torso" not in segments:
         return segments
-    inner = [j for bone in ("hip_to_torso", "torso") for j in mapping.chains.get(bone, ()) if j != hip]
-    polyline = np.concatenate((points[..., [hip, *inner], :], segments["torso"][1][..., None, :]), axis=-2)
-    split = _split_point(polyline, spine_ratio)
+    split = spine_split(mapping, points, segments["torso"][1], spine_ratio)
+    if split is None:
+        return segments
     out = dict(segments)
     out["hip_to_torso"] = (segments["hip_to_torso"][0], split)
     out["torso"] = (split, segments["torso"][1])
     return out
 
 
+def spine_split(mapping: Mapping, points: np.ndarray, torso_end: np.ndarray, spine_ratio: float) -> np.ndarray | None:
+    """The point ``(..., 3)`` that splits the source's spine (its hips, the joints folded into the
+    spine bones, the torso's end ``torso_end``) in the rig's proportions, or None without hips."""
+    hip = mapping.start("hip")
+    if hip is None:
+        return None
+    inner = [j for bone in ("hip_to_torso", "torso") for j in mapping.chains.get(bone, ()) if j != hip]
+    return _split_point(np.concatenate((points[..., [hip, *inner], :], torso_end[..., None, :]), axis=-2), spine_ratio)
+
+
 @njit(cache=True, nogil=True)
-def _gather_segments(points, starts, ends, weights, start, end):  # type: ignore[no-untyped-def]
-    """Each bone's start point and the weighted mean of its end points, frame by frame."""
+def _gather_segments(points, starts, ends, weights, rows, start, end):  # type: ignore[no-untyped-def]
+    """Each bone's start point and the weighted mean of its end points, frame by frame, into row
+    ``rows[b]`` of ``start`` and ``end`` ``(F, R, 3)``."""
     for f in range(points.shape[0]):
         for b in range(starts.shape[0]):
+            r = rows[b]
             for c in range(3):
-                start[f, b, c] = points[f, starts[b], c]
+                start[f, r, c] = points[f, starts[b], c]
                 total = 0.0
                 for e in range(ends.shape[1]):
                     if weights[b, e] != 0.0:
                         total += points[f, ends[b, e], c] * weights[b, e]
-                end[f, b, c] = total
+                end[f, r, c] = total
+
+
+def segments_by_bone(mapping: Mapping, points: np.ndarray, index: dict[str, int], spine_ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`bone_segments` of points ``(F, P, 3)`` with the spine split (``spine_ratio``), as
+    start and end points ``(F, B, 3)`` by rig bone index (``index``; zeros where unmapped), and
+    which bones are mapped ``(B,)``."""
+    bones, starts, ends, weights = segment_points(mapping)
+    rows = np.array([index[bone] for bone in bones], dtype=np.int64)
+    start = np.zeros((len(points), len(index), 3))
+    end = np.zeros((len(points), len(index), 3))
+    _gather_segments(np.ascontiguousarray(points, dtype=np.float64), starts, ends, weights, rows, start, end)
+    mapped = np.zeros(len(index), dtype=bool)
+    mapped[rows] = True
+    h2t, torso = index["hip_to_torso"], index["torso"]
+    if mapped[h2t] and mapped[torso]:
+        split = spine_split(mapping, points, end[:, torso], spine_ratio)
+        if split is not None:
+            end[:, h2t] = split
+            start[:, torso] = split
+    return start, end, mapped
 
 
 @per_object(maxsize=64)

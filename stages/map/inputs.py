@@ -13,9 +13,10 @@ import numpy as np
 from numba import njit
 
 from mocap.pipeline.contact import planted
+from mocap.pipeline.memo import per_object
 from mocap.pipeline.rig import Rig
 
-from .geometry import Segments, bone_segments, rig_segments, spine_ratio, split_spine
+from .geometry import Segments, rig_segments, segments_by_bone, spine_ratio
 from .mapping import Mapping
 from .reference import Reference, SourcePose
 
@@ -80,31 +81,19 @@ class RetargetInputs:
 
 
 def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Reference, *, frame_time_s: float, scale_to_source: bool,
-                    segments: Segments | None = None, planted: dict[str, np.ndarray] | None = None) -> RetargetInputs:
-    """The inputs of one clip's retarget (``segments``: the pose's :func:`~.geometry.bone_segments`;
-    ``planted``: side -> the frames its foot is planted (:func:`feet_planted`); each when the
-    caller has them)."""
-    rest = rig_segments(rig)
-    ratio_spine = spine_ratio(rest)
-    plain = bone_segments(mapping, pose.points) if segments is None else segments
-    source = split_spine(mapping, pose.points, plain, ratio_spine)
-    rig_leg = sum(float(np.linalg.norm(rest[b][1] - rest[b][0])) for b in ("left_upper_leg", "left_lower_leg"))
-    ratio = rig_leg / max(reference.leg_m, 1e-9)
-    offsets = np.array([b.offset_m for b in rig.bones])
+                    planted: dict[str, np.ndarray] | None = None) -> RetargetInputs:
+    """The inputs of one clip's retarget (``planted``: side -> the frames its foot is planted
+    (:func:`feet_planted`), when the caller has them)."""
+    constants = _rig_constants(rig)
+    rest, ratio_spine, offsets, index = constants.rest, constants.spine_ratio, constants.offsets, constants.index
+    ratio = constants.leg_m / max(reference.leg_m, 1e-9)
     if scale_to_source:
         offsets = offsets / ratio
         rest = {b: (s / ratio, e / ratio) for b, (s, e) in rest.items()}
         ratio = 1.0
+    starts, ends, mapped = segments_by_bone(mapping, pose.points, index, ratio_spine)
+    source = {bone: (starts[:, i], ends[:, i]) for bone, i in index.items() if mapped[i]}
     feet = feet_planted(source, frame_time_s) if planted is None else planted
-    index = {b.name: i for i, b in enumerate(rig.bones)}
-    frames = pose.points.shape[0]
-    starts = np.zeros((frames, len(index), 3))
-    ends = np.zeros((frames, len(index), 3))
-    mapped = np.zeros(len(index), dtype=bool)
-    for bone, (s, e) in source.items():
-        i = index[bone]
-        starts[:, i], ends[:, i] = s, e
-        mapped[i] = True
     d = ends - starts
     has_direction = mapped & np.all(np.einsum("fbi,fbi->fb", d, d) > 1e-12, axis=0)
     return RetargetInputs(
@@ -125,6 +114,27 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
         ends=ends,
         has_direction=has_direction,
     )
+
+
+@dataclass(frozen=True)
+class _RigConstants:
+    """A rig's rest segments, its spine ratio, its leg length (m), its bone offsets ``(B, 3)``
+    and its bones' indices, worked out once per rig."""
+
+    rest: Segments
+    spine_ratio: float
+    leg_m: float
+    offsets: np.ndarray
+    index: dict[str, int]
+
+
+@per_object()
+def _rig_constants(rig: Rig) -> _RigConstants:
+    rest = rig_segments(rig)
+    offsets = np.array([b.offset_m for b in rig.bones])
+    offsets.setflags(write=False)
+    return _RigConstants(rest=rest, spine_ratio=spine_ratio(rest), leg_m=sum(float(np.linalg.norm(rest[b][1] - rest[b][0])) for b in ("left_upper_leg", "left_lower_leg")),
+                         offsets=offsets, index={b.name: i for i, b in enumerate(rig.bones)})
 
 
 def feet_planted(segments: Segments, frame_time_s: float) -> dict[str, np.ndarray]:
