@@ -81,17 +81,19 @@ def _measured(mapping: Mapping) -> tuple[list[str], np.ndarray, np.ndarray, np.n
 
 
 @njit(cache=True, nogil=True)
-def _direction(points, f, start, ends, weights):  # type: ignore[no-untyped-def]
-    """A bone's direction on frame ``f``: from point ``start`` to the mean of points ``ends``
-    ``(E,)`` weighted by ``weights`` (zero weights unused)."""
-    out = [0.0, 0.0, 0.0]
-    for c in range(3):
-        total = 0.0
-        for e in range(ends.shape[0]):
-            if weights[e] != 0.0:
-                total += points[f, ends[e], c] * weights[e]
-        out[c] = total - points[f, start, c]
-    return out[0], out[1], out[2]
+def _direction(points, f, starts, ends, weights, m):  # type: ignore[no-untyped-def]
+    """Bone ``m``'s direction on frame ``f``: from point ``starts[m]`` to the mean of points
+    ``ends[m]`` weighted by ``weights[m]`` (zero weights unused; the tables are read in place)."""
+    start = starts[m]
+    x = y = z = 0.0
+    for e in range(ends.shape[1]):
+        w = weights[m, e]
+        if w != 0.0:
+            p = ends[m, e]
+            x += points[f, p, 0] * w
+            y += points[f, p, 1] * w
+            z += points[f, p, 2] * w
+    return x - points[f, start, 0], y - points[f, start, 1], z - points[f, start, 2]
 
 
 @njit(cache=True, nogil=True)
@@ -100,8 +102,8 @@ def _direction_degrees(src, src_starts, src_ends, src_weights, rig, rig_starts, 
     the source points ``src``) and the rig's (among ``rig``)."""
     for f in range(src.shape[0]):
         for m in range(out.shape[1]):
-            a0, a1, a2 = _direction(src, f, src_starts[m], src_ends[m], src_weights[m])
-            b0, b1, b2 = _direction(rig, f, rig_starts[m], rig_ends[m], rig_weights[m])
+            a0, a1, a2 = _direction(src, f, src_starts, src_ends, src_weights, m)
+            b0, b1, b2 = _direction(rig, f, rig_starts, rig_ends, rig_weights, m)
             cos = (a0 * b0 + a1 * b1 + a2 * b2) / max(math.sqrt((a0 * a0 + a1 * a1 + a2 * a2) * (b0 * b0 + b1 * b1 + b2 * b2)), 1e-12)
             out[f, m] = math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
 
