@@ -42,20 +42,19 @@ def horizontal_speed(points: FloatArray, frame_time_s: float, *, up_axis: int = 
 
 def percentile(values: FloatArray, q: float) -> float:
     """``np.percentile(values, q)`` (linear interpolation) of values ``(F,)``, by partial sorting."""
-    n = len(values)
-    at = q / 100.0 * (n - 1)
-    lo = int(np.floor(at))
-    hi = min(lo + 1, n - 1)
+    from .kernels import between, percentile_place
+
+    lo, hi, t = percentile_place(len(values), float(q))
     part = np.partition(values, (lo, hi))
-    a, b, t = float(part[lo]), float(part[hi]), at - lo
-    diff = b - a
-    return b - diff * (1.0 - t) if t >= 0.5 else a + diff * t
+    return float(between(float(part[lo]), float(part[hi]), t))
 
 
 def planted(ankle: FloatArray, frame_time_s: float, *, up_axis: int = 1) -> BoolArray:
     """Frames ``(F,)`` on which a foot whose ankle is at ``ankle`` ``(F, 3)`` is planted."""
-    if len(ankle) == 0:
-        return np.zeros(0, dtype=bool)
-    height = ankle[:, up_axis]
-    low = percentile(height, 5.0)
-    return (horizontal_speed(ankle, frame_time_s, up_axis=up_axis) < PLANTED_SPEED_M_S) & (height < low + PLANTED_HEIGHT_M)
+    from .kernels import planted_kernel
+
+    out = np.zeros(len(ankle), dtype=bool)
+    if len(ankle):
+        first, second = (k for k in range(3) if k != up_axis)
+        planted_kernel(np.asarray(ankle, dtype=np.float64), up_axis, first, second, float(frame_time_s), PLANTED_SPEED_M_S, PLANTED_HEIGHT_M, out)
+    return out

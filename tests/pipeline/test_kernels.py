@@ -89,3 +89,21 @@ def test_world_points_in_one_pass_match_joints_then_end_sites() -> None:
     joints = motion.skeleton.num_joints
     assert np.array_equal(points[:, :joints], pos) and np.array_equal(world_rot, want_rot)
     assert np.array_equal(points[:, joints:], end_site_positions(motion.skeleton, pos, want_rot))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 20, 171, 1000])
+def test_percentile_and_planted_match_numpy(n: int) -> None:
+    from mocap.pipeline.contact import PLANTED_HEIGHT_M, PLANTED_SPEED_M_S, percentile, planted
+
+    values = RNG.normal(size=n)
+    for q in (2.0, 5.0, 50.0, 95.0, 99.0):
+        assert percentile(values, q) == float(np.percentile(values, q))
+    ankle = np.cumsum(RNG.normal(scale=0.001, size=(n, 3)), axis=0)  # about 0.15 m/s: some frames are slow enough
+    ankle[:, 1] = np.abs(RNG.normal(scale=0.05, size=n))
+    speed = np.zeros(n)
+    if n > 1:
+        speed[1:] = np.hypot(*np.diff(ankle[:, [0, 2]], axis=0).T) / 0.01
+        speed[0] = speed[1]
+    want = (speed < PLANTED_SPEED_M_S) & (ankle[:, 1] < np.percentile(ankle[:, 1], 5.0) + PLANTED_HEIGHT_M)
+    np.testing.assert_array_equal(planted(ankle, 0.01), want)
+    assert 0 < want.sum() < n or n < 20  # the case tells planted from unplanted frames
