@@ -3,9 +3,10 @@
 For each clip of ../shared/data that maps (and the ones that are refused, with the reason): the
 preset, the bone direction error (mean, 95th percentile; mocap's own measure of the source against
 the rig motion), the rig bones clamped on more than 5 % of the frames, the stance sliding of the
-source's and the rig's ankles, the map stage's time (the best of three runs, after one that loads
-the compiled kernels) and its real-time factor, and the import time
-beside it. With ``--track``, the track stage's time on the mapped clip too, and map's share of it.
+source's and the rig's ankles, the map stage's time (the best of ten runs, after one that loads
+the compiled kernels) and its real-time factor, and the import time beside it. With ``--track``,
+the track stage's time on the mapped clip too (the best of three runs), and map's share of it.
+The process keeps freed memory for reuse as the command line does (:mod:`mocap.pipeline.memory`).
 
 Ends with the distribution over the clips that mapped: how many, the median and the worst of the
 direction error, and the median real-time factor; the last line is
@@ -30,7 +31,8 @@ from mocap.stages.map import MapConfig, MapStage
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 READABLE = (".bvh", ".fbx", ".glb", ".gltf")
-REPEATS = 3
+REPEATS = 10  # map runs per clip; the best counts (the machine is shared)
+TRACK_REPEATS = 3  # track runs per clip with --track, likewise
 
 
 def main() -> None:
@@ -74,9 +76,11 @@ def main() -> None:
             if args.track:
                 from mocap.stages.track import TrackConfig, TrackStage
 
-                started = time.perf_counter()
-                TrackStage().run({"rig": out["rig"]}, TrackConfig(), context)
-                track_s = time.perf_counter() - started
+                track_s = float("inf")
+                for _ in range(TRACK_REPEATS):
+                    started = time.perf_counter()
+                    TrackStage().run({"rig": out["rig"]}, TrackConfig(), context)
+                    track_s = min(track_s, time.perf_counter() - started)
                 line += f"  track {track_s:6.2f} s (map/track {map_s / track_s:.3f})"
                 row["ratio"] = map_s / track_s
             print(line, flush=True)
