@@ -162,7 +162,7 @@ CONTINUITY = 0.3
 
 
 @njit(cache=True, nogil=True)
-def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high, last, has_last):  # type: ignore[no-untyped-def]
+def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high, last, has_last, start):  # type: ignore[no-untyped-def]
     """Bone ``b``'s local rotation turned about its own axis, where its limits cannot take it
     (past them by more than ``tolerance``: a bone its parent put at its limit is at it), to
     the twist whose clamped rotation and best hinge angle of ``child`` leave the two directions
@@ -170,9 +170,18 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
     counting a turn away from the previous frame's clamped rotation ``last`` (when
     ``has_last``) at :data:`CONTINUITY`: twists far apart can leave the directions about as near,
     and choosing frame by frame flipped a dance's arm half a turn between two frames. Returns the
-    rotation and its DOF angles (before clamping)."""
+    rotation and its DOF angles (before clamping).
+
+    The twists are tried from ``start[b]`` on (the one chosen on the frame before; the untwisted
+    one when there was nothing to untwist), round the turn: the nearest twist usually wins, and a
+    twist whose first direction error and turn from the previous frame already cost as much as
+    the best so far cannot win (the other terms are not negative), so its hinge is not solved.
+    Ties go to the first twist of :data:`_TWISTS`' order, as a plain pass over them would give:
+    the result is the same, twist for twist."""
+    n_twists = twists.shape[1]
     a = k.bone_angles(local, b, axes, letters, signs, low, high, count)
     if not _is_outside(a, lower, upper, b, count[b], tolerance):
+        start[b] = n_twists // 2
         return local, a
     along = _row(rest_dirs, b)
     along_child = _row(rest_dirs, child)
@@ -182,23 +191,34 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
     best = local
     best_angles = a
     best_cost = math.inf
-    for t in range(twists.shape[1]):
+    best_t = n_twists
+    for i in range(n_twists):
+        t = (start[b] + i) % n_twists
         tried = k.qmul(local, (twists[b, t, 0], twists[b, t, 1], twists[b, t, 2], twists[b, t, 3]))
         raw = k.bone_angles(tried, b, axes, letters, signs, low, high, count)
         angles = _clip(raw, lower, upper, b)
         done = k.bone_compose(angles, b, axes, count)
         error = k.angle(k.qrot(done, along), wanted)
+        spread = 1e-3 * abs(-math.pi + t * (2.0 * math.pi / n_twists))
+        turn = CONTINUITY * 2.0 * math.acos(min(1.0, abs(done[0] * last[0] + done[1] * last[1] + done[2] * last[2] + done[3] * last[3]))) if has_last else 0.0
+        bound = error + spread  # the cost below, without the hinge's error: rounding keeps it no larger
+        if has_last:
+            bound += turn
+        if bound > best_cost or (bound == best_cost and t > best_t):
+            continue
         seen = k.qrot(k.qconj(done), target)  # the child's target in the clamped bone's frame
         tt = k.sub(seen, k.scale(h, k.dot(seen, h)))
         theta = min(max(math.atan2(k.dot(k.cross(r, tt), h), k.dot(tt, r)), lower[child, 0]), upper[child, 0])
         error += k.angle(k.qrot(k.q_from_axis_angle(h, theta), along_child), seen)
-        cost = error + 1e-3 * abs(-math.pi + t * (2.0 * math.pi / twists.shape[1]))
+        cost = error + spread
         if has_last:
-            cost += CONTINUITY * 2.0 * math.acos(min(1.0, abs(done[0] * last[0] + done[1] * last[1] + done[2] * last[2] + done[3] * last[3])))
-        if cost < best_cost:
+            cost += turn
+        if cost < best_cost or (cost == best_cost and t < best_t):
             best_cost = cost
+            best_t = t
             best = tried
             best_angles = raw
+    start[b] = best_t
     return best, best_angles
 
 
@@ -236,6 +256,7 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                     count, axes, lower, upper, letters, signs, low, high, twists, tolerance, world_q, local_out, solved, joint_pos, clamped):
     frames, bones = world.shape[0], world.shape[1]
     previous = np.zeros((1, bones, 4))  # each joint's clamped local rotation on the frame before
+    start = np.full(bones, twists.shape[1] // 2, dtype=np.int64)  # the twist each untwist tries first
     for f in range(frames):
         for b in range(bones):
             m = ((world[f, b, 0, 0], world[f, b, 1, 0], world[f, b, 2, 0]), (world[f, b, 0, 1], world[f, b, 1, 1], world[f, b, 2, 1]),
@@ -271,7 +292,7 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                 if child >= 0:
                     target = k.qrot(k.qconj(parent_q), k.qrot(_q(world_q, f, child), _row(rest_dirs, child)))
                     loc, angles = _untwist(loc, b, child, target, rest_dirs, twists, tolerance, count, axes, lower, upper, letters, signs, low, high,
-                                           _q(previous, 0, b), f > 0)
+                                           _q(previous, 0, b), f > 0, start)
                 else:
                     angles = k.bone_angles(loc, b, axes, letters, signs, low, high, count)
                 if _is_outside(angles, lower, upper, b, n, tolerance):
