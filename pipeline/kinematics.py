@@ -8,6 +8,7 @@ import numpy as np
 
 from . import rotations as rot
 from .errors import MotionError
+from .memo import per_object
 from .mesh import SkinnedMesh
 from .motion import Motion
 from .rotations import FloatArray
@@ -49,15 +50,27 @@ def world_points(motion: Motion) -> tuple[FloatArray, FloatArray]:
     from .kernels import world_points_kernel
 
     skeleton = motion.skeleton
+    parents, site_parents, site_offsets, offsets = _chain_tables(skeleton)
     rotations = np.ascontiguousarray(motion.local_rotations_quat_wxyz, dtype=np.float64)
     frames, joints = rotations.shape[0], skeleton.num_joints
-    points = np.empty((frames, joints + len(skeleton.end_site_parents), 3))
+    points = np.empty((frames, joints + len(site_parents), 3))
     world_rot = np.empty((frames, joints, 4))
-    offsets = skeleton.offsets_m[None] if motion.local_translations_m is None else motion.local_translations_m  # the root row is not read
-    world_points_kernel(np.asarray(skeleton.parents, dtype=np.int64), rotations, np.ascontiguousarray(offsets, dtype=np.float64),
-                        np.ascontiguousarray(motion.root_translation_m, dtype=np.float64), np.asarray(skeleton.end_site_parents, dtype=np.int64),
-                        np.ascontiguousarray(skeleton.end_site_offsets_m, dtype=np.float64).reshape(-1, 3), points, world_rot)
+    if motion.local_translations_m is not None:  # the root row is not read
+        offsets = np.ascontiguousarray(motion.local_translations_m, dtype=np.float64)
+    world_points_kernel(parents, rotations, offsets, np.ascontiguousarray(motion.root_translation_m, dtype=np.float64), site_parents, site_offsets,
+                        points, world_rot)
     return points, world_rot
+
+
+@per_object(maxsize=64)
+def _chain_tables(skeleton: Skeleton) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """A skeleton's parents ``(J,)``, end-site parents ``(E,)`` and offsets ``(E, 3)``, and its
+    joint offsets ``(1, J, 3)``, as the kernels read them (worked out once per skeleton)."""
+    tables = (np.array(skeleton.parents, dtype=np.int64), np.array(skeleton.end_site_parents, dtype=np.int64),
+              np.array(skeleton.end_site_offsets_m, dtype=np.float64).reshape(-1, 3), np.array(skeleton.offsets_m, dtype=np.float64)[None])
+    for table in tables:
+        table.setflags(write=False)
+    return tables
 
 
 def skinned_vertices(motion: Motion) -> FloatArray:
