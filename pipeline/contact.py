@@ -42,11 +42,9 @@ def horizontal_speed(points: FloatArray, frame_time_s: float, *, up_axis: int = 
 
 def percentile(values: FloatArray, q: float) -> float:
     """``np.percentile(values, q)`` (linear interpolation) of values ``(F,)``, by partial sorting."""
-    from .kernels import between, percentile_place
+    from .kernels import percentile_kernel
 
-    lo, hi, t = percentile_place(len(values), float(q))
-    part = np.partition(values, (lo, hi))
-    return float(between(float(part[lo]), float(part[hi]), t))
+    return float(percentile_kernel(np.asarray(values, dtype=np.float64), float(q)))
 
 
 def planted(ankle: FloatArray, frame_time_s: float, *, up_axis: int = 1) -> BoolArray:

@@ -27,7 +27,7 @@ __all__ = [
     "qmul", "qconj", "qrot", "qnormalize", "q_from_axis_angle", "q_to_m", "m_to_q",
     "mv", "mtv", "mm", "mtm", "axes_frame",
     "euler_split", "joint_spec", "bone_angles", "bone_compose", "forward_kinematics_kernel", "end_sites_kernel", "world_points_kernel",
-    "horizontal_speed_kernel", "planted_kernel", "percentile_place", "between",
+    "horizontal_speed_kernel", "planted_kernel", "percentile_kernel",
 ]
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False}
@@ -397,17 +397,17 @@ def horizontal_speed_kernel(points, first, second, frame_time_s, out):  # type: 
 
 
 @njit(**_JIT)
-def percentile_place(n, q):  # type: ignore[no-untyped-def]
-    """Where the ``q``-th percentile of ``n`` values lies: the order statistics ``lo`` and ``hi``
-    it lies between, and how far from the first (``np.percentile``'s linear interpolation)."""
+def percentile_kernel(values, q):  # type: ignore[no-untyped-def]
+    """``np.percentile(values, q)`` of values ``(N,)`` (linear interpolation between the order
+    statistics it falls between, from the nearer one), by partial sorting."""
+    n = values.shape[0]
     at = q / 100.0 * (n - 1)
     lo = int(math.floor(at))
-    return lo, min(lo + 1, n - 1), at - lo
-
-
-@njit(**_JIT)
-def between(a, b, t):  # type: ignore[no-untyped-def]
-    """``t`` of the way from ``a`` to ``b``, as ``np.percentile`` interpolates (from the nearer end)."""
+    hi = min(lo + 1, n - 1)
+    part = np.partition(values, hi)
+    b = part[hi]
+    a = part[:hi].max() if hi > lo else b  # what precedes the hi-th is no larger: its largest is the lo-th
+    t = at - lo
     diff = b - a
     return b - diff * (1.0 - t) if t >= 0.5 else a + diff * t
 
@@ -415,12 +415,9 @@ def between(a, b, t):  # type: ignore[no-untyped-def]
 @njit(**_JIT)
 def planted_kernel(ankle, up, first, second, frame_time_s, speed_limit, height_limit, out):  # type: ignore[no-untyped-def]
     """:func:`mocap.pipeline.contact.planted` into ``out`` ``(F,)``: the ankle ``(F, 3)`` within
-    ``height_limit`` of its 5th-percentile height (as contact.percentile: linear between the
-    order statistics) and slower than ``speed_limit`` over axes ``first`` and ``second``."""
+    ``height_limit`` of its 5th-percentile height and slower than ``speed_limit`` over axes ``first`` and ``second``."""
     frames = ankle.shape[0]
-    heights = np.sort(ankle[:, up])
-    lo, hi, t = percentile_place(frames, 5.0)
-    low = between(heights[lo], heights[hi], t)
+    low = percentile_kernel(ankle[:, up], 5.0)
     speed = np.zeros(frames)
     if frames > 1:
         horizontal_speed_kernel(ankle, first, second, frame_time_s, speed)
