@@ -11,7 +11,7 @@ from .errors import MotionError
 from .memo import per_object
 from .mesh import SkinnedMesh
 from .motion import Motion
-from .rotations import FloatArray
+from .rotations import FloatArray, IntArray
 from .skeleton import Skeleton
 
 __all__ = ["forward_kinematics", "world_points", "rest_pose", "end_site_positions", "world_positions", "skinned_vertices", "transforms", "bind_matrices"]
@@ -63,7 +63,7 @@ def world_points(motion: Motion) -> tuple[FloatArray, FloatArray]:
 
 
 @per_object(maxsize=64)
-def _chain_tables(skeleton: Skeleton) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+def _chain_tables(skeleton: Skeleton) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
     """A skeleton's parents ``(J,)``, end-site parents ``(E,)`` and offsets ``(E, 3)``, and its
     joint offsets ``(1, J, 3)``, as the kernels read them (worked out once per skeleton)."""
     tables = (np.array(skeleton.parents, dtype=np.int64), np.array(skeleton.end_site_parents, dtype=np.int64),
