@@ -212,11 +212,17 @@ def take_reference(pose: SourcePose, mapping: Mapping, *, leading: int = 0, fram
         chosen = np.array([frame]) if leading else leading + flat_frames(start, end, frame_time_s, planted=on)
         mean = np.empty(3)
         _level_line(segments[bone][0], segments[bone][1], segments["left_upper_leg"][0], segments["right_upper_leg"][0], chosen.astype(np.int64), mean)
-        feet[side] = mean / max(float(np.linalg.norm(mean)), 1e-12)
-    legs = [sum(float(np.linalg.norm(segments[b][1][frame] - segments[b][0][frame])) for b in (f"{side}_upper_leg", f"{side}_lower_leg") if b in segments)
+        feet[side] = mean / max(_length(mean), 1e-12)
+    legs = [sum(_length(segments[b][1][frame] - segments[b][0][frame]) for b in (f"{side}_upper_leg", f"{side}_lower_leg") if b in segments)
             for side in ("left", "right")]
     leg = 0.5 * (legs[0] + legs[1])
     return Reference(frame=int(frame), pelvis=pelvis, feet=feet, leg_m=leg, points=points[frame].copy(), held=leading > 0)
+
+
+def _length(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a vector ``(3,)``, the same value, without its checks (which cost more
+    than the sum)."""
+    return math.sqrt(float(v.dot(v)))
 
 
 @njit(cache=True, nogil=True)
