@@ -159,6 +159,10 @@ def _is_outside(a, lower, upper, b, n, tolerance):  # type: ignore[no-untyped-de
 
 #: Radians of direction error worth one radian of turn from the previous frame, in the untwist.
 CONTINUITY = 0.3
+#: How far below the best cost so far a twist's lower bound must stay to be passed over: far
+#: above the rounding of the bound's terms (and of a gimbal-locked split's), so the choice is the
+#: full search's.
+_SURE = 1e-6
 
 
 @njit(cache=True, nogil=True)
@@ -197,9 +201,17 @@ def _untwist(local, b, child, target, rest_dirs, twists, tolerance, count, axes,
         tried = k.qmul(local, (twists[b, t, 0], twists[b, t, 1], twists[b, t, 2], twists[b, t, 3]))
         raw = k.bone_angles(tried, b, axes, letters, signs, low, high, count)
         angles = _clip(raw, lower, upper, b)
+        spread = 1e-3 * abs(-math.pi + t * (2.0 * math.pi / n_twists))
+        if has_last and count[b] == 3 and best_cost < math.inf:
+            # Clamping turns the bone by no more than the angles it cuts (a ball joint's three
+            # angles compose the rotation), so the turn from the previous frame is at least
+            # the unclamped one's less that: a twist that loses even so is not composed.
+            cut = abs(raw[0] - angles[0]) + abs(raw[1] - angles[1]) + abs(raw[2] - angles[2])
+            away = 2.0 * math.acos(min(1.0, abs(tried[0] * last[0] + tried[1] * last[1] + tried[2] * last[2] + tried[3] * last[3])))
+            if spread + CONTINUITY * max(0.0, away - cut) > best_cost + _SURE:
+                continue
         done = k.bone_compose(angles, b, axes, count)
         error = k.angle(k.qrot(done, along), wanted)
-        spread = 1e-3 * abs(-math.pi + t * (2.0 * math.pi / n_twists))
         turn = CONTINUITY * 2.0 * math.acos(min(1.0, abs(done[0] * last[0] + done[1] * last[1] + done[2] * last[2] + done[3] * last[3]))) if has_last else 0.0
         bound = error + spread  # the cost below, without the hinge's error: rounding keeps it no larger
         if has_last:
