@@ -34,8 +34,7 @@ from mocap.stages.handoffs import CLIP_MAPPING, ClipMapping
 from . import reporting
 from .back import to_source
 from .character import Character, load_character
-from .geometry import bone_segments
-from .inputs import feet_planted
+from .inputs import feet_planted, source_segments
 from .mapping import (
     Mapping,
     best_preset,
@@ -157,12 +156,13 @@ class MapStage(Stage[MapConfig]):
             source = source.frames(dropped)
         rig = load_rig(config.rig)
         mapping, scores = detect_mapping(source.skeleton, config, points=pose.points)
-        segments = bone_segments(mapping, whole.points)  # every step below reads these
+        table = source_segments(mapping, whole.points, rig)  # every step below reads these
         dt = float(source.frame_time_s)
-        take = {bone: (s[dropped:], e[dropped:]) for bone, (s, e) in segments.items()}
-        planted = feet_planted(take, dt)  # the one contact definition, for the reference and the legs alike
-        reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=dt, segments=segments, planted=planted)
-        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference, planted=planted)
+        take = table.frames(dropped)
+        planted = feet_planted(take.named(), dt)  # the one contact definition, for the reference and the legs alike
+        reference = clip_reference(whole, mapping, source.skeleton, leading=dropped, frame_time_s=dt, segments=table.named(), planted=planted)
+        result = retarget(source, mapping, rig, scale_to_source=config.scale == "source", pose=pose, reference=reference, planted=planted,
+                          segments=take)
         names = source.skeleton.names
         report: dict[str, Any] = {
             "preset": mapping.preset,

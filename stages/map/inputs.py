@@ -20,7 +20,7 @@ from .geometry import Segments, rig_segments, segments_by_bone, spine_ratio
 from .mapping import Mapping
 from .reference import Reference, SourcePose
 
-__all__ = ["RetargetInputs", "retarget_inputs", "feet_planted"]
+__all__ = ["RetargetInputs", "SourceSegments", "retarget_inputs", "source_segments", "feet_planted"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -80,10 +80,44 @@ class RetargetInputs:
         return self.rest[bone][1] - self.rest[bone][0]
 
 
+@dataclass(frozen=True)
+class SourceSegments:
+    """The source's bone segments by rig bone index, the spine split in the rig's proportions
+    (:func:`source_segments`).
+
+    Attributes:
+        starts, ends: ``(F, B, 3)`` each rig bone's source start and end points (zeros where
+            unmapped).
+        mapped: ``(B,)`` which rig bones the mapping gives.
+        index: rig bone name -> its index.
+    """
+
+    starts: np.ndarray
+    ends: np.ndarray
+    mapped: np.ndarray
+    index: dict[str, int]
+
+    def frames(self, start: int) -> SourceSegments:
+        """The segments from frame ``start`` on."""
+        return SourceSegments(starts=self.starts[start:], ends=self.ends[start:], mapped=self.mapped, index=self.index)
+
+    def named(self) -> Segments:
+        """Rig bone -> its (start, end) points ``(F, 3)``, for the mapped bones (views)."""
+        return {bone: (self.starts[:, i], self.ends[:, i]) for bone, i in self.index.items() if self.mapped[i]}
+
+
+def source_segments(mapping: Mapping, points: np.ndarray, rig: Rig) -> SourceSegments:
+    """The source's segments on the frames of ``points`` ``(F, P, 3)``, by ``rig``'s bone index."""
+    constants = _rig_constants(rig)
+    starts, ends, mapped = segments_by_bone(mapping, points, constants.index, constants.spine_ratio)
+    return SourceSegments(starts=starts, ends=ends, mapped=mapped, index=constants.index)
+
+
 def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Reference, *, frame_time_s: float, scale_to_source: bool,
-                    planted: dict[str, np.ndarray] | None = None) -> RetargetInputs:
+                    planted: dict[str, np.ndarray] | None = None, segments: SourceSegments | None = None) -> RetargetInputs:
     """The inputs of one clip's retarget (``planted``: side -> the frames its foot is planted
-    (:func:`feet_planted`), when the caller has them)."""
+    (:func:`feet_planted`); ``segments``: :func:`source_segments` of the pose; each when the
+    caller has them)."""
     constants = _rig_constants(rig)
     rest, ratio_spine, offsets, index = constants.rest, constants.spine_ratio, constants.offsets, constants.index
     ratio = constants.leg_m / max(reference.leg_m, 1e-9)
@@ -91,8 +125,9 @@ def retarget_inputs(pose: SourcePose, mapping: Mapping, rig: Rig, reference: Ref
         offsets = offsets / ratio
         rest = {b: (s / ratio, e / ratio) for b, (s, e) in rest.items()}
         ratio = 1.0
-    starts, ends, mapped = segments_by_bone(mapping, pose.points, index, ratio_spine)
-    source = {bone: (starts[:, i], ends[:, i]) for bone, i in index.items() if mapped[i]}
+    segments = source_segments(mapping, pose.points, rig) if segments is None else segments
+    starts, ends, mapped = segments.starts, segments.ends, segments.mapped
+    source = segments.named()
     feet = feet_planted(source, frame_time_s) if planted is None else planted
     d = ends - starts
     has_direction = mapped & np.all(np.einsum("fbi,fbi->fb", d, d) > 1e-12, axis=0)

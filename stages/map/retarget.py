@@ -31,7 +31,7 @@ from mocap.pipeline.skeleton import Skeleton
 
 from .aims import aim_bones
 from .feet import correct_feet
-from .inputs import retarget_inputs
+from .inputs import SourceSegments, retarget_inputs
 from .legs import place_legs
 from .mapping import Mapping
 from .projection import project
@@ -59,18 +59,18 @@ class Retargeted:
 
 def retarget(
     source: Motion, mapping: Mapping, rig: Rig, *, scale_to_source: bool = False, pose: SourcePose | None = None, reference: Reference | None = None,
-    planted: dict[str, np.ndarray] | None = None,
+    planted: dict[str, np.ndarray] | None = None, segments: SourceSegments | None = None,
 ) -> Retargeted:
     """The source motion on the rig (see the module docstring). ``pose``: the source's world pose
     when the caller has it (:func:`~.reference.source_pose`); ``reference``: the standing reference
     to measure its turns from (:func:`~.reference.take_reference`; default: taken from the clip);
     ``planted``: side -> the frames its source foot is planted (:func:`~.inputs.feet_planted`),
-    when the caller has them."""
+    and ``segments``, the pose's :func:`~.inputs.source_segments`, when the caller has them."""
     pose = source_pose(source) if pose is None else pose
     dt = float(source.frame_time_s)
     if reference is None:
         reference = clip_reference(pose, mapping, source.skeleton, frame_time_s=dt)
-    inputs = retarget_inputs(pose, mapping, rig, reference, frame_time_s=dt, scale_to_source=scale_to_source, planted=planted)
+    inputs = retarget_inputs(pose, mapping, rig, reference, frame_time_s=dt, scale_to_source=scale_to_source, planted=planted, segments=segments)
     aims = aim_bones(inputs)
     legs = place_legs(inputs, aims)
     projected = project(inputs, aims, legs)
