@@ -46,7 +46,8 @@ class Projected:
     """The rig motion on its joints.
 
     Attributes:
-        local: ``(F, B, 4)`` local rotations, within the joints' limits.
+        local: ``(F, B, 4)`` local rotations, within the joints' limits, scaled to unit length (as
+            ``rotations.normalize`` scales them).
         solved: ``(F, B, 4)`` the world rotations they give.
         joint_pos: ``(F, B, 3)`` the joints' world positions (m).
         clamped_frames: rig bone -> frames on which a limit clamped it.
@@ -137,6 +138,14 @@ def _twist_turns(rest_dirs: np.ndarray, hinge: np.ndarray) -> np.ndarray:
 @njit(cache=True, nogil=True)
 def _q(a, f, b):  # type: ignore[no-untyped-def]
     return (a[f, b, 0], a[f, b, 1], a[f, b, 2], a[f, b, 3])
+
+
+@njit(cache=True, nogil=True)
+def _put_unit(a, f, b, q):  # type: ignore[no-untyped-def]
+    """``a[f, b]`` = ``q`` over its length, summed as NumPy sums a row (``rotations.normalize``)."""
+    n = math.sqrt(((q[0] * q[0] + q[1] * q[1]) + q[2] * q[2]) + q[3] * q[3])
+    for c in range(4):
+        a[f, b, c] = q[c] / n
 
 
 @njit(cache=True, nogil=True)
@@ -276,8 +285,8 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
             q = k.m_to_q(m)
             for c in range(4):
                 world_q[f, b, c] = q[c]
+        _put_unit(local_out, f, 0, _q(world_q, f, 0))
         for c in range(4):
-            local_out[f, 0, c] = world_q[f, 0, c]
             solved[f, 0, c] = world_q[f, 0, c]
         for c in range(3):
             joint_pos[f, 0, c] = root[f, c]
@@ -318,8 +327,7 @@ def _project_frames(world, root, ankles, normals, rest_frames, parents, offsets,
                 if c_b >= 0:
                     angles = _share(angles, kept, b, parent_q, _q(world_q, f, c_b), c_b, pairs, count, axes, lower, upper, letters, signs, low, high)
                     loc = k.bone_compose(angles, b, axes, count)
-            for c in range(4):
-                local_out[f, b, c] = loc[c]
+            _put_unit(local_out, f, b, loc)
             s = k.qmul(parent_q, loc)
             for c in range(4):
                 solved[f, b, c] = s[c]

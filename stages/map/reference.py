@@ -85,8 +85,7 @@ def leading_reference_frames(points: np.ndarray) -> int:
     while held < frames - 2 and steps[held] < _HELD_M:
         held += 1
     jump = steps[held]
-    rest = np.delete(steps, held)
-    if jump > _JUMP_M and jump > _JUMP_RATIO * percentile(rest[held:], 99.0):
+    if jump > _JUMP_M and jump > _JUMP_RATIO * percentile(steps[held + 1 :], 99.0):  # the steps after the jump
         return held + 1
     return 0
 

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap.pipeline import rotations as rot
 from mocap.pipeline.motion import Motion
 from mocap.pipeline.rig import Rig
 from mocap.pipeline.skeleton import Skeleton
@@ -81,7 +80,7 @@ def retarget(
         skeleton=skeleton,
         frame_time_s=source.frame_time_s,
         root_translation_m=root,
-        local_rotations_quat_wxyz=rot.normalize(projected.local),
+        local_rotations_quat_wxyz=projected.local,
         source=source.source.on_new_skeleton(mapped_from=source.skeleton.names[0]),
     )
     return Retargeted(motion=motion, clamped_frames=projected.clamped_frames, scale=inputs.ratio, planted=inputs.planted)
