@@ -34,8 +34,8 @@ def horizontal_speed(points: FloatArray, frame_time_s: float, *, up_axis: int = 
     from .kernels import horizontal_speed_kernel
 
     first, second = (k for k in range(3) if k != up_axis)
-    out = np.zeros(len(points))
-    if len(points) > 1:
+    out = np.empty(len(points))
+    if len(points):
         horizontal_speed_kernel(np.asarray(points, dtype=np.float64), first, second, float(frame_time_s), out)
     return out
 

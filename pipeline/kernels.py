@@ -388,12 +388,12 @@ def world_points_kernel(parents, local_rot, local_pos, root, site_parents, site_
 @njit(**_JIT)
 def horizontal_speed_kernel(points, first, second, frame_time_s, out):  # type: ignore[no-untyped-def]
     """Speed ``(F,)`` into ``out`` of points ``(F, 3)`` over axes ``first`` and ``second`` (the
-    horizontal ones), from each frame to the next; frame 0 takes frame 1's."""
+    horizontal ones), from each frame to the next; frame 0 takes frame 1's (a single frame: 0)."""
     for f in range(1, points.shape[0]):
         a = points[f, first] - points[f - 1, first]
         b = points[f, second] - points[f - 1, second]
         out[f] = math.sqrt(a * a + b * b) / frame_time_s
-    out[0] = out[1]
+    out[0] = out[1] if points.shape[0] > 1 else 0.0
 
 
 @njit(**_JIT)
@@ -418,8 +418,7 @@ def planted_kernel(ankle, up, first, second, frame_time_s, speed_limit, height_l
     ``height_limit`` of its 5th-percentile height and slower than ``speed_limit`` over axes ``first`` and ``second``."""
     frames = ankle.shape[0]
     low = percentile_kernel(ankle[:, up], 5.0)
-    speed = np.zeros(frames)
-    if frames > 1:
-        horizontal_speed_kernel(ankle, first, second, frame_time_s, speed)
+    speed = np.empty(frames)
+    horizontal_speed_kernel(ankle, first, second, frame_time_s, speed)
     for f in range(frames):
         out[f] = speed[f] < speed_limit and ankle[f, up] < low + height_limit

@@ -67,7 +67,13 @@ def _sole_heights_q(q, soles, ankle, out):  # type: ignore[no-untyped-def]
 def _lowest_corner(w, x, y, z, soles):  # type: ignore[no-untyped-def]
     """The lowest height of the sole corners ``soles`` ``(C, 3)`` below the ankle, the foot turned
     by ``(w, x, y, z)`` (the vertical row of its matrix, as rotations.to_matrix has it)."""
-    row = (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x))
+    return _lowest((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), soles)
+
+
+@njit(cache=True, nogil=True)
+def _lowest(row, soles):  # type: ignore[no-untyped-def]
+    """The lowest height of the sole corners ``soles`` ``(C, 3)`` below the ankle, ``row`` the
+    vertical row of the foot's rotation matrix."""
     low = math.inf
     for c in range(soles.shape[0]):
         low = min(low, row[0] * soles[c, 0] + row[1] * soles[c, 1] + row[2] * soles[c, 2])
@@ -77,13 +83,7 @@ def _lowest_corner(w, x, y, z, soles):  # type: ignore[no-untyped-def]
 @njit(cache=True, nogil=True)
 def _sole_heights(foot_world, soles, ankle, out):  # type: ignore[no-untyped-def]
     for f in range(foot_world.shape[0]):
-        low = math.inf
-        for c in range(soles.shape[0]):
-            y = 0.0
-            for j in range(3):
-                y += foot_world[f, 1, j] * soles[c, j]
-            low = min(low, y)
-        out[f] = ankle[f, 1] + low
+        out[f] = ankle[f, 1] + _lowest((foot_world[f, 1, 0], foot_world[f, 1, 1], foot_world[f, 1, 2]), soles)
 
 
 def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, joint_pos: np.ndarray, solved: np.ndarray) -> np.ndarray:

@@ -144,15 +144,10 @@ def _leg_targets(ankles, lowest, lift, frame_time_s, eased, starts, ends, has_di
     without them), those directions made unit (``directions`` ``(F, 2, 2, 3)``), and the middle
     of the source's (scaled) hip joints (``src_hips`` ``(F, 3)``)."""
     frames = ankles.shape[0]
-    speed = np.zeros(frames)
+    speed = np.empty(frames)
     clearance = np.empty(frames)
     for n in range(2):
-        for f in range(1, frames):  # contact.horizontal_speed
-            a = ankles[f, n, 0] - ankles[f - 1, n, 0]
-            b = ankles[f, n, 2] - ankles[f - 1, n, 2]
-            speed[f] = math.sqrt(a * a + b * b) / frame_time_s
-        if frames > 1:
-            speed[0] = speed[1]
+        k.horizontal_speed_kernel(ankles[:, n], 0, 2, frame_time_s, speed)  # contact.horizontal_speed
         for f in range(frames):
             clearance[f] = SWING_CLEARANCE_M * min(max((speed[f] - 0.3) / 0.5, 0.0), 1.0)
         for f in range(frames):  # a running mean over 7 frames, the ends held
