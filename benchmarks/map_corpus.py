@@ -3,7 +3,8 @@
 For each clip of ../shared/data that maps (and the ones that are refused, with the reason): the
 preset, the bone direction error (mean, 95th percentile; mocap's own measure of the source against
 the rig motion), the rig bones clamped on more than 5 % of the frames, the stance sliding of the
-source's and the rig's ankles, the map stage's time (the best of ten runs, after one that loads
+source's and the rig's ankles, how high the rig's planted soles are above the floor (the median
+over both feet's planted frames, and the 90th percentile; report.json has them per foot), the map stage's time (the best of ten runs, after one that loads
 the compiled kernels) and its real-time factor, and the import time beside it. With ``--track``,
 the track stage's time on the mapped clip too (the best of three runs), and map's share of it.
 The process keeps freed memory for reuse as the command line does (:mod:`mocap.pipeline.memory`).
@@ -68,10 +69,13 @@ def main() -> None:
             clamped = {b: n for b, n in report["clamped_frames"].items() if n > 0.05 * out["rig"].num_frames}
             sliding = report["stance_sliding"]
             slide = " ".join(f"{s[0]} {v['source_cm_s']:.1f}/{v['rig_cm_s']:.1f}" for s, v in sliding.items())
+            soles = [v["sole_height_mm"] for v in sliding.values() if v["sole_height_mm"] is not None]
+            sole_median = statistics.median(v["median"] for v in soles) if soles else float("nan")
+            sole_p90 = max(v["p90"] for v in soles) if soles else float("nan")
             realtime = clip.duration_s / map_s if map_s > 0 else float("inf")
-            row = {"clip": clip.name, "mean": errors["mean"], "p95": errors["p95"], "realtime": realtime}
+            row = {"clip": clip.name, "mean": errors["mean"], "p95": errors["p95"], "realtime": realtime, "sole": sole_median}
             line = (f"{clip.name[:48]:48s} {report['preset'][:14]:14s} dir {errors['mean']:5.2f}/{errors['p95']:5.2f} deg  "
-                    f"slide(src/rig cm/s) {slide:22s} map {map_s * 1000:7.1f} ms ({realtime:6.1f}x rt) import {read_s * 1000:6.1f} ms"
+                    f"slide(src/rig cm/s) {slide:22s} planted sole {sole_median:5.1f}/{sole_p90:5.1f} mm  map {map_s * 1000:7.1f} ms ({realtime:6.1f}x rt) import {read_s * 1000:6.1f} ms"
                     f"  clamped>5%: {','.join(f'{b}:{n}' for b, n in clamped.items()) or '-'}")
             if args.track:
                 from mocap.stages.track import TrackConfig, TrackStage
@@ -92,6 +96,9 @@ def main() -> None:
               f"p95 worst {worst['p95']:.2f} ({worst['clip']}); real-time factor median {statistics.median(r['realtime'] for r in rows):.1f}")
         if args.track:
             print(f"map/track time ratio: median {statistics.median(r['ratio'] for r in rows):.3f}, worst {max(r['ratio'] for r in rows):.3f}")
+        soles = [r["sole"] for r in rows if r["sole"] == r["sole"]]
+        if soles:
+            print(f"planted sole height: median over the clips {statistics.median(soles):.1f} mm, worst {max(soles):.1f} mm")
         print(f"mapped={len(rows)} direction_mean_median={statistics.median(means):.3f} direction_p95_worst={worst['p95']:.3f} "
               f"map_realtime_median={statistics.median(r['realtime'] for r in rows):.1f}")
 

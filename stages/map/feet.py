@@ -1,5 +1,11 @@
 """Phase 5 of the retarget, and the rig's soles: where a clamped joint keeps a planted foot off its
-mark the body slides over to put it back, and a foot still through the floor lifts the body.
+mark the body slides over to put it back; a planted foot's sole is put on the floor (the body
+moves down or up by its height), and a foot still through the floor lifts the body.
+
+A planted foot that hovers is the source's: its actor's marker sat above the sole, or its
+skeleton's feet are shorter than the rig's. Played as it is, the simulated body stands its
+planted foot on the floor, a centimetre or two lower than its reference, and whatever holds the
+pelvis to the reference carries that difference all stance long.
 
 Shapes: ``F`` frames, ``B`` rig bones.
 """
@@ -89,8 +95,9 @@ def _sole_heights(foot_world, soles, ankle, out):  # type: ignore[no-untyped-def
 def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, joint_pos: np.ndarray, solved: np.ndarray) -> np.ndarray:
     """The root ``(F, 3)`` moved so that planted feet reach their marks ``ankles`` ``(F, 2, 3)``
     (left, right) as well as the projected rig allows (``joint_pos`` ``(F, B, 3)``, world
-    rotations ``solved`` ``(F, B, 4)``), easing in and out over a tenth of a second, and lifted
-    where a sole is still below the floor."""
+    rotations ``solved`` ``(F, B, 4)``), easing in and out over a tenth of a second; moved down
+    (or up) so that the lower planted sole is on the floor, eased the same; and lifted where a
+    sole is still below the floor."""
     soles = _soles(inputs.rig)
     out = np.empty_like(root)
     _correct_feet(root, ankles, joint_pos, solved, np.array([inputs.index["left_foot"], inputs.index["right_foot"]], dtype=np.int64),
@@ -104,16 +111,21 @@ def _correct_feet(root, ankles, joint_pos, solved, feet, eased, soles_left, sole
     ``(2, F)``: the feet's eased planted masks)."""
     for f in range(root.shape[0]):
         shift_x = shift_z = weight_sum = 0.0
-        sole = math.inf
+        sole = planted_sole = math.inf
+        planted = 0.0
         for n in range(2):
             b = feet[n]
             weight = eased[n, f]
             shift_x += weight * (ankles[f, n, 0] - joint_pos[f, b, 0])
             shift_z += weight * (ankles[f, n, 2] - joint_pos[f, b, 2])
             weight_sum += weight
-            low = _lowest_corner(solved[f, b, 0], solved[f, b, 1], solved[f, b, 2], solved[f, b, 3], soles_left if n == 0 else soles_right)
-            sole = min(sole, joint_pos[f, b, 1] + low)
+            low = joint_pos[f, b, 1] + _lowest_corner(solved[f, b, 0], solved[f, b, 1], solved[f, b, 2], solved[f, b, 3], soles_left if n == 0 else soles_right)
+            sole = min(sole, low)
+            if weight > 0.0:
+                planted_sole = min(planted_sole, low)
+                planted = max(planted, weight)
         weight_sum = max(weight_sum, 1.0)
         out[f, 0] = root[f, 0] + shift_x / weight_sum
-        out[f, 1] = root[f, 1] + max(0.0, -sole)
+        down = planted * planted_sole if planted > 0.0 else 0.0  # the lower planted sole onto the floor
+        out[f, 1] = root[f, 1] + max(-down, -sole)
         out[f, 2] = root[f, 2] + shift_z / weight_sum

@@ -136,7 +136,8 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     for side in ("left", "right"):
         start = mapping.start(f"{side}_foot")
         foot = names.index(f"{side}_foot")
-        lowest = min(lowest, float(sole_height_of(rig, side, rig_pos[:, foot], rig_rot[:, foot]).min()))
+        soles = sole_height_of(rig, side, rig_pos[:, foot], rig_rot[:, foot])
+        lowest = min(lowest, float(soles.min()))
         if start is None:
             continue
         on = planted_frames(src_points[:, start], dt) if planted is None or side not in planted else planted[side]
@@ -144,6 +145,10 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
             "source_cm_s": round(planted_sliding(src_points[:, start], on, dt), 3),
             "rig_cm_s": round(planted_sliding(rig_pos[:, foot], on, dt), 3),
             "planted_frames": int(on.sum()),
+            # How high the planted foot's lowest sole corner is above the floor (mm): the median
+            # over the planted frames, and the 90th percentile.
+            "sole_height_mm": {"median": round(1000.0 * percentile(soles[on], 50.0), 2), "p90": round(1000.0 * percentile(soles[on], 90.0), 2)}
+            if on.any() else None,
         }
     return {
         "direction_error_deg": {

@@ -133,6 +133,15 @@ def test_planted_feet_stay_planted_and_above_the_floor(corpus: dict[str, Motion]
     assert report["lowest_foot_m"] >= -0.005
 
 
+@pytest.mark.parametrize("name", sorted(n for n in EXPECTED if "walk" in n))
+def test_planted_soles_are_on_the_floor(corpus: dict[str, Motion], name: str) -> None:
+    # These walks' planted feet hover 2-4 mm on the median (up to 2 cm) when the rig is placed
+    # from the source's pelvis alone: the simulated body then stands lower than its reference.
+    _, report = _map(corpus[name])
+    for side, slide in report["stance_sliding"].items():
+        assert slide["sole_height_mm"]["median"] <= 1.0, (side, slide)
+
+
 def test_rig_motion_maps_onto_itself() -> None:
     (walk,) = read_bvh(REPO / "configs" / "motions" / "walk.bvh")
     rig, report = _map(walk)

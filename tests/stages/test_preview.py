@@ -40,8 +40,10 @@ def gif_frames(path: Path) -> list[np.ndarray]:
 
 
 def character_mask(rgb: np.ndarray) -> np.ndarray:
-    """Pixels of the character's capsules (below the caption band)."""
-    mask = (rgb[..., 2] - rgb[..., 1] > 0.11) & (rgb[..., 2] > 0.2)
+    """Pixels of the character's capsules (below the caption band): bluish where the light is
+    cool, orange where it is warm. The floor and the sky are nearly grey; a walk seen from the
+    side shows mostly its warm side, a fifth of it blue or less."""
+    mask = ((rgb[..., 2] - rgb[..., 1] > 0.11) & (rgb[..., 2] > 0.2)) | (rgb[..., 0] - rgb[..., 2] > 0.15)
     band = max(10, rgb.shape[0] // 22) * 2
     mask[:band] = False
     return mask
