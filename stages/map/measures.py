@@ -131,7 +131,7 @@ def mapping_measures(source: Motion, mapping: Mapping, rig_motion: Motion, rig: 
     means, maxes = degrees.mean(axis=0).tolist(), degrees.max(axis=0).tolist()  # (M,) each
     names = skeleton.names
     dt = float(source.frame_time_s)
-    sliding: dict[str, dict[str, float]] = {}
+    sliding: dict[str, dict[str, Any]] = {}
     lowest = np.inf
     for side in ("left", "right"):
         start = mapping.start(f"{side}_foot")
