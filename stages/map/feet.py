@@ -1,6 +1,7 @@
 """Phase 5 of the retarget, and the rig's soles: where a clamped joint keeps a planted foot off its
 mark the body slides over to put it back; a planted foot's sole is put on the floor (the body
-moves down or up by its height), and a foot still through the floor lifts the body.
+moves down or up by its height, and between planted frames by the line from one move to the next),
+and a foot still through the floor lifts the body.
 
 A planted foot that hovers is the source's: its actor's marker sat above the sole, or its
 skeleton's feet are shorter than the rig's. Played as it is, the simulated body stands its
@@ -96,8 +97,8 @@ def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, j
     """The root ``(F, 3)`` moved so that planted feet reach their marks ``ankles`` ``(F, 2, 3)``
     (left, right) as well as the projected rig allows (``joint_pos`` ``(F, B, 3)``, world
     rotations ``solved`` ``(F, B, 4)``), easing in and out over a tenth of a second; moved down
-    (or up) so that the lower planted sole is on the floor, eased the same; and lifted where a
-    sole is still below the floor."""
+    (or up) so that the lower planted sole is on the floor, and between planted frames by the line
+    from one frame's move to the next's; and lifted where a sole is still below the floor."""
     soles = _soles(inputs.rig)
     out = np.empty_like(root)
     _correct_feet(root, ankles, joint_pos, solved, np.array([inputs.index["left_foot"], inputs.index["right_foot"]], dtype=np.int64),
@@ -107,12 +108,14 @@ def correct_feet(inputs: RetargetInputs, root: np.ndarray, ankles: np.ndarray, j
 
 @njit(cache=True, nogil=True)
 def _correct_feet(root, ankles, joint_pos, solved, feet, eased, soles_left, soles_right, out):  # type: ignore[no-untyped-def]
-    """:func:`correct_feet` frame by frame into ``out`` (``feet``: the two foot bones; ``eased``
-    ``(2, F)``: the feet's eased planted masks)."""
-    for f in range(root.shape[0]):
+    """:func:`correct_feet` into ``out`` (``feet``: the two foot bones; ``eased`` ``(2, F)``: the
+    feet's eased planted masks, 1 where a foot is planted)."""
+    frames = root.shape[0]
+    lowest = np.empty(frames)  # the lower sole's height
+    down = np.full(frames, np.nan)  # the lower fully planted sole's height, where a foot is
+    for f in range(frames):
         shift_x = shift_z = weight_sum = 0.0
         sole = planted_sole = math.inf
-        planted = 0.0
         for n in range(2):
             b = feet[n]
             weight = eased[n, f]
@@ -121,11 +124,29 @@ def _correct_feet(root, ankles, joint_pos, solved, feet, eased, soles_left, sole
             weight_sum += weight
             low = joint_pos[f, b, 1] + _lowest_corner(solved[f, b, 0], solved[f, b, 1], solved[f, b, 2], solved[f, b, 3], soles_left if n == 0 else soles_right)
             sole = min(sole, low)
-            if weight > 0.0:
+            if weight >= 1.0:
                 planted_sole = min(planted_sole, low)
-                planted = max(planted, weight)
         weight_sum = max(weight_sum, 1.0)
         out[f, 0] = root[f, 0] + shift_x / weight_sum
-        down = planted * planted_sole if planted > 0.0 else 0.0  # the lower planted sole onto the floor
-        out[f, 1] = root[f, 1] + max(-down, -sole)
         out[f, 2] = root[f, 2] + shift_z / weight_sum
+        lowest[f] = sole
+        if planted_sole < math.inf:
+            down[f] = planted_sole
+    # Between planted frames the body moves by the line from the last planted frame's to the next
+    # one's (held before the first and after the last): the feet land on the floor, the flight
+    # of a run or a jump keeps its arc.
+    last = -1
+    for f in range(frames + 1):
+        if f < frames and math.isnan(down[f]):
+            continue
+        if f == frames and last < 0:
+            break
+        begin = down[last] if last >= 0 else (down[f] if f < frames else 0.0)
+        end = down[f] if f < frames else begin
+        for g in range(last + 1, f):
+            u = (g - last) / (f - last) if last >= 0 and f < frames else 0.0
+            down[g] = begin + (end - begin) * u
+        last = f
+    for f in range(frames):
+        move = -down[f] if not math.isnan(down[f]) else 0.0
+        out[f, 1] = root[f, 1] + max(move, -lowest[f])  # and never a sole under the floor

@@ -10,9 +10,12 @@ import pytest
 
 from mocap.converters.bvh import read_bvh
 from mocap.pipeline import StageContext
+from mocap.pipeline.kinematics import world_points
 from mocap.pipeline.motion import Motion
+from mocap.pipeline.rig import load_rig
 from mocap.pipeline.skeleton import Skeleton
 from mocap.stages.map import MapConfig, MapStage, detect_mapping
+from mocap.stages.map.feet import sole_height_of
 from mocap.stages.map.mapping import ESSENTIAL
 from mocap.stages.map.names import key
 
@@ -140,6 +143,23 @@ def test_planted_soles_are_on_the_floor(corpus: dict[str, Motion], name: str) ->
     _, report = _map(corpus[name])
     for side, slide in report["stance_sliding"].items():
         assert slide["sole_height_mm"]["median"] <= 1.0, (side, slide)
+
+
+@pytest.mark.parametrize("name", sorted(n for n in EXPECTED if "walk" in n))
+def test_a_walk_always_has_a_foot_on_the_floor(corpus: dict[str, Motion], name: str) -> None:
+    # A walk has no flight. Between the frames the source's feet count as planted (a heel strike,
+    # a toe-off), the body must not float: with the floor correction eased out there, the CMU
+    # 02_01 walk had both soles over 2 cm up on 16 % of its frames and the 131_01 walk on 13 %.
+    # Now 0 % and 6 %: in 131_01 neither source foot counts as planted for up to half a second (its
+    # feet slide), and the line between the plantings around it leaves the body 2-6 cm up.
+    rig_motion, _ = _map(corpus[name])
+    points, rotations = world_points(rig_motion)
+    names = rig_motion.skeleton.names
+    rig = load_rig("paper18")
+    soles = np.stack([sole_height_of(rig, side, points[:, names.index(f"{side}_foot")], rotations[:, names.index(f"{side}_foot")])
+                      for side in ("left", "right")])
+    floating = soles.min(axis=0) > 0.02
+    assert floating.mean() <= 0.08, f"{floating.mean():.1%} of the frames have both soles over 2 cm up"
 
 
 def test_rig_motion_maps_onto_itself() -> None:
