@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from .body import ASSIST_HORIZONTAL, ROOT_QUAT, ROOT_SPIN, Character, set_assist
+from .body import ASSIST, ASSIST_HORIZONTAL, ROOT_QUAT, ROOT_SPIN, Character, set_assist
 from .reference import Reference
 
 if TYPE_CHECKING:
@@ -48,7 +48,6 @@ class RootAssist:
         self._root_damping = model.dof_damping[ROOT_SPIN].copy()
         if self.on:
             model.dof_damping[ROOT_SPIN] = config.orientation_kd
-        self._nhinge = len(character.kp)
         self._hip = character.body_id("hip")
         dt, ticks = reference.dt, reference.ticks
         self._ctrl = reference.root_pos + (self.kd / self.kp) * reference.root_vel if self.kp > 0 else reference.root_pos
@@ -86,7 +85,7 @@ class RootAssist:
         if not self.on:
             return
         reference, config = self.reference, self.config
-        data.ctrl[self._nhinge :] = self._ctrl[tick]
+        data.ctrl[ASSIST] = self._ctrl[tick]
         root_quat = data.qpos[ROOT_QUAT]
         mujoco.mju_subQuat(self._err, reference.root_quat[tick], root_quat)
         # Firm while the pelvis is where the reference has it; back to the base stiffness as it
@@ -112,7 +111,7 @@ class RootAssist:
         """After the tick's steps: the force the servos gave (N)."""
         if not self.on:
             return
-        fx, fy, fz = data.actuator_force[self._nhinge :].tolist()
+        fx, fy, fz = data.actuator_force[ASSIST].tolist()
         norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         self.impulse_ns += norm * self.reference.dt
         self.force_n[tick] = norm

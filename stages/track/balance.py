@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from .body import ROOT_POS, ROOT_QUAT, ROOT_VEL, Character
+from .body import ASSIST, ROOT_POS, ROOT_QUAT, ROOT_VEL, Character
 from .reference import Reference
 
 __all__ = ["BalanceMonitor", "heading_frame", "way"]
@@ -92,7 +92,6 @@ class BalanceMonitor:
         model = self.character.model
         self._feet = {self.character.body_id("left_foot"), self.character.body_id("right_foot")}
         self._ground = model.geom("ground").id
-        self._nhinge = len(self.character.kp)
         self._reference_tilt = [_tilt(q) for q in self.reference.root_quat]
 
     def direction(self, data: mujoco.MjData, tick: int) -> str:
@@ -118,8 +117,8 @@ class BalanceMonitor:
         d = data.qpos[ROOT_POS] - reference.root_pos[tick]
         root_error = math.hypot(float(d[0]), float(d[1]))  # horizontal; MuJoCo's +Z is up
         dropped = data.qpos[2] < self.hip_drop_ratio * reference.root_pos[tick][2]
-        force = data.actuator_force[self._nhinge :]
-        limits = self.character.model.actuator_forcerange[self._nhinge :, 1]
+        force = data.actuator_force[ASSIST]
+        limits = self.character.model.actuator_forcerange[ASSIST, 1]
         saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(force.tolist(), limits.tolist()))
         self._saturated_s = self._saturated_s + dt if saturated else 0.0
         tilt_excess = _tilt(data.qpos[ROOT_QUAT]) - self._reference_tilt[tick]

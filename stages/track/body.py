@@ -24,15 +24,16 @@ import numpy as np
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.rig import Bone, Rig
 
-__all__ = ["TO_MUJOCO", "TO_MUJOCO_QUAT", "ROOT_POS", "ROOT_QUAT", "ROOT_VEL", "ROOT_SPIN", "ASSIST", "ASSIST_HORIZONTAL", "ASSIST_VERTICAL",
+__all__ = ["TO_MUJOCO", "TO_MUJOCO_QUAT", "ROOT_POS", "ROOT_QUAT", "ROOT_VEL", "ROOT_SPIN", "SERVOS", "ASSIST", "ASSIST_HORIZONTAL", "ASSIST_VERTICAL",
            "Character", "build_character", "set_gains", "set_assist"]
 
 # Named index sets of the root, whose qpos is laid out as a free joint's (three world slides, then
-# a ball joint), and of the root assist's servos (the last three actuators, on the slides).
+# a ball joint), and of the actuators: the joint servos, then the root assist's three on the slides.
 ROOT_POS = slice(0, 3)  #: qpos: the pelvis's position x, y, z (m, MuJoCo's frame: +Z up)
 ROOT_QUAT = slice(3, 7)  #: qpos: its orientation w, x, y, z
 ROOT_VEL = slice(0, 3)  #: qvel: its linear velocity (m/s)
 ROOT_SPIN = slice(3, 6)  #: qvel: its angular velocity (rad/s), the ball joint's DOFs
+SERVOS = slice(0, -3)  #: actuators: the joint servos, in rig order (servo i drives hinge i)
 ASSIST = slice(-3, None)  #: actuators: the assist's servos on the x, y and z slides
 ASSIST_HORIZONTAL = slice(-3, -1)  #: actuators: the x and y slides' servos
 ASSIST_VERTICAL = -1  #: actuators: the z slide's servo
@@ -277,10 +278,9 @@ def _excluded_pairs(rig: Rig) -> list[tuple[str, str]]:
 
 def set_gains(model: mujoco.MjModel, kp: np.ndarray, kd: np.ndarray) -> None:
     """Set the joint servos' gains: force = kp (ctrl - q) - kd qdot (the first D actuators)."""
-    n = len(kp)
-    model.actuator_gainprm[:n, 0] = kp
-    model.actuator_biasprm[:n, 1] = -kp
-    model.actuator_biasprm[:n, 2] = -kd
+    model.actuator_gainprm[SERVOS, 0] = kp
+    model.actuator_biasprm[SERVOS, 1] = -kp
+    model.actuator_biasprm[SERVOS, 2] = -kd
 
 
 def set_assist(model: mujoco.MjModel, kp: float, kd: float, max_horizontal_n: float, max_vertical_n: float) -> None:

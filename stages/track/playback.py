@@ -1,0 +1,47 @@
+"""The level-1 upper body's kinematic playback, which conserves the body's momentum.
+
+The upper body's joints that follow the reference are set to its pose and velocity before each
+tick. Setting joint velocities directly would push the body along (on the 09_11 run the arms'
+playback braked the whole body from 3.5 to 0.7 m/s in mid-air), so the root's linear velocity
+takes up the change of the centre of mass's velocity the playback makes (``mj_jacSubtreeCom``).
+Only the linear part: the orientation assist already steers the pelvis, and taking up the angular
+part too made the pelvis track worse on real walks.
+
+Shapes: ``T`` control ticks, ``P`` the DOFs played back.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from .body import ROOT_VEL, Character
+from .reference import Reference
+
+__all__ = ["Playback"]
+
+
+class Playback:
+    """The playback of one run; :meth:`follow` chooses the DOFs, :meth:`apply` sets them."""
+
+    def __init__(self, character: Character, reference: Reference) -> None:
+        self._character, self._reference = character, reference
+        self._hip = character.body_id("hip")
+        self._jac_com = np.zeros((3, character.model.nv))  # d(centre of mass)/d(qvel); its root-slide block is the identity
+        self._q_adr = self._v_adr = np.zeros(0, dtype=int)
+        self._q = self._qdot = np.zeros((reference.ticks, 0))
+
+    def follow(self, dofs: np.ndarray) -> None:
+        """Play back the hinge DOFs ``dofs`` from now on."""
+        c, r = self._character, self._reference
+        self._q_adr, self._v_adr = c.qpos_adr[dofs], c.dof_adr[dofs]
+        self._q, self._qdot = r.q[:, dofs], r.qdot[:, dofs]
+
+    def apply(self, model: mujoco.MjModel, data: mujoco.MjData, tick: int) -> None:
+        """Set the followed joints to the reference's pose and velocity at ``tick``."""
+        mujoco.mj_jacSubtreeCom(model, data, self._jac_com, self._hip)
+        qdot = self._qdot[tick]
+        change = qdot - data.qvel[self._v_adr]
+        data.qpos[self._q_adr] = self._q[tick]
+        data.qvel[self._v_adr] = qdot
+        data.qvel[ROOT_VEL] -= self._jac_com[:, self._v_adr] @ change
