@@ -97,7 +97,7 @@ class Assist:
     yield_s: float = 0.6  # how long after a perturbation the horizontal pull stays off
     leg_support: float = 0.0  # fraction of body weight the stance legs carry by their own joint torques (.support)
     leg_balance: float = 0.0  # share of the assist's pull toward the reference root the stance legs give
-    leg_friction: float = 0.8  # the legs' horizontal push at most this times their vertical one
+    leg_friction: float = 0.4  # the legs' horizontal push at most this times their vertical one
 
 
 @dataclass
