@@ -5,6 +5,14 @@ a ball joint by an Euler decomposition in its axes' order (signs of "-x" axes fo
 universal joint the same with its missing axis dropped, a hinge by the twist about its axis.
 Angles are clamped to the joint limits. Velocities and accelerations use the paper's finite
 differences: qdot[n] = (q[n] - q[n-1]) / dt, qddot[n] = (q[n+1] - 2 q[n] + q[n-1]) / dt^2.
+
+The velocities (the hinges' and the root's) are then low-passed at :data:`VELOCITY_CUTOFF_HZ`
+(a second-order Butterworth run forward and backward: no lag). Differentiated, a capture's
+marker jitter and the resampling to the control rate are velocities that no body has (0.12 m/s
+of jitter at the pelvis of the CMU 02_01 walk); fed to the servos' velocity targets and to the
+root assist's damping they shook the simulated body, whose pelvis followed them (the assist's
+mean force on that walk: 0.43 of body weight with them, 0.35 without). The angles themselves
+are not filtered: the servos still track every pose.
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from scipy.signal import butter, filtfilt
 
 from mocap.pipeline import rotations as rot
 from mocap.pipeline.errors import StageError
@@ -24,8 +33,12 @@ from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, TO_MUJOCO_QUAT, Character
 #: Joint speed (rad/s) above which a reference's hinge is taken to jump rather than move: faster
 #: than a boxer's elbow (about 25 rad/s) with room to spare.
 MAX_JOINT_SPEED_RAD_S = 40.0
+#: Cutoff (Hz) of the low-pass on the reference's velocities: the cutoff gait analysis uses for
+#: marker data (4 to 6 Hz). Over the corpus, 3 to 6 Hz tracked better than 8 to 16 Hz; at 4 and
+#: 6 Hz the demo walk took 40 N s pushes less well.
+VELOCITY_CUTOFF_HZ = 5.0
 
-__all__ = ["MAX_JOINT_SPEED_RAD_S", "Reference", "body_positions", "build_reference", "frame_targets", "joint_angles", "model_states"]
+__all__ = ["MAX_JOINT_SPEED_RAD_S", "VELOCITY_CUTOFF_HZ", "Reference", "body_positions", "build_reference", "frame_targets", "joint_angles", "model_states"]
 
 
 @dataclass(frozen=True)
@@ -35,11 +48,11 @@ class Reference:
     Attributes:
         dt: control period in seconds.
         q: ``(T, D)`` hinge angles (radians), clamped to the limits.
-        qdot: ``(T, D)`` finite-difference velocities.
+        qdot: ``(T, D)`` finite-difference velocities, low-passed.
         qddot: ``(T, D)`` finite-difference accelerations.
         root_pos: ``(T, 3)`` root position, MuJoCo frame.
         root_quat: ``(T, 4)`` root orientation (w, x, y, z), MuJoCo frame.
-        root_vel: ``(T, 3)`` root linear velocity.
+        root_vel: ``(T, 3)`` root linear velocity, low-passed.
         clamped: ``(D,)`` number of ticks each hinge's reference was outside its limits.
         jumps: ``(D,)`` number of ticks each hinge's reference turned faster than
             :data:`MAX_JOINT_SPEED_RAD_S` (a jump in the motion); its ``qdot`` is capped there.
@@ -60,6 +73,15 @@ class Reference:
     @property
     def ticks(self) -> int:
         return int(self.q.shape[0])
+
+
+def low_passed(values: np.ndarray, rate_hz: float, cutoff_hz: float = VELOCITY_CUTOFF_HZ) -> np.ndarray:
+    """``values`` ``(T, ...)`` sampled at ``rate_hz`` without their content above ``cutoff_hz``
+    (zero phase); unchanged when too short to filter or when the cutoff is above Nyquist."""
+    if cutoff_hz >= 0.5 * rate_hz or len(values) <= 12:
+        return values
+    b, a = butter(2, cutoff_hz / (0.5 * rate_hz))
+    return np.asarray(filtfilt(b, a, values, axis=0))
 
 
 def model_states(character: Character, root_pos: np.ndarray, root_quat: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -136,5 +158,7 @@ def build_reference(motion: Motion, character: Character, control_rate_hz: float
     vel[1:] = (pos[1:] - pos[:-1]) / dt
     if ticks > 1:
         qdot[0], vel[0] = qdot[1], vel[1]
+    qdot = np.clip(low_passed(qdot, control_rate_hz), -MAX_JOINT_SPEED_RAD_S, MAX_JOINT_SPEED_RAD_S)
+    vel = low_passed(vel, control_rate_hz)
     return Reference(dt=dt, q=q, qdot=qdot, qddot=qddot, root_pos=pos, root_quat=quat, root_vel=vel, clamped=clamped, jumps=jumps,
                      body_pos=body_positions(character, model_states(character, pos, quat, q)))
