@@ -1,11 +1,14 @@
 """The track stage's speed against a bare ``mj_step`` loop over the same compiled model and steps.
 
-For each clip: the stage's simulation time (control loop included: targets, levels, the assist,
-contact bookkeeping) and a bare loop that calls ``mj_step(model, data, nstep=k)`` as many times on
-the same model, setting only the servo targets, in one run. Prints both, the real-time factor (simulated seconds per wall second)
-and the overhead ratio; the last line is ``realtime_factor=<x> overhead_vs_mj_step=<y>`` for the
-demo walk. The real CMU walk (../shared/data/bvh/cmu_cgspeed_02_01_walk.bvh) is mapped onto the rig
-by the map stage first.
+For each clip: the track stage's run with its default configuration (``TrackStage().run``: the
+character and reference built, the control loop with the levels, the root assist, the legs'
+support, the balance monitor and the contact bookkeeping, and the report) and a bare loop that
+replays the same ``mj_step(model, data, nstep=k)`` calls on the same model, restoring before
+each the state and inputs the stage had there, in one run. Prints both, the control loop's own
+share, the real-time factor (simulated seconds per wall second of the stage) and the overhead
+ratio (stage / bare loop); the last line is ``realtime_factor=<x> overhead_vs_mj_step=<y>`` for
+the demo walk. The real CMU walk (../shared/data/bvh/cmu_cgspeed_02_01_walk.bvh) is mapped onto
+the rig by the map stage first.
 
 Usage: python benchmarks/track_speed.py [--rounds N]
 """
@@ -18,26 +21,16 @@ from pathlib import Path
 from typing import Any
 
 import mujoco
-import numpy as np
 
+import mocap.stages.track.simulate as loop
 from mocap.converters.bvh import read_bvh
 from mocap.pipeline import Motion, StageContext
-from mocap.pipeline.conventions import SEGMENTS
-from mocap.pipeline.rig import load_rig
 from mocap.stages.map import MapConfig, MapStage
-from mocap.stages.track import TrackConfig
-from mocap.stages.track.body import build_character
-from mocap.stages.track.reference import build_reference
-from mocap.stages.track.simulate import Assist, simulate
+from mocap.stages.track import TrackConfig, TrackStage
 
 REPO = Path(__file__).resolve().parents[1]
 WALK = REPO / "configs" / "motions" / "walk.bvh"
 CMU_WALK = REPO.parent / "shared" / "data" / "bvh" / "cmu_cgspeed_02_01_walk.bvh"
-
-
-def _assist(config: TrackConfig) -> Assist:
-    """The root assist as the stage sets it up from its config."""
-    return Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal)
 
 
 def on_rig(path: Path) -> Motion:
@@ -48,48 +41,62 @@ def on_rig(path: Path) -> Motion:
     return MapStage().run({"source": motion}, MapConfig(), context)["rig"]
 
 
-def record(character: Any, reference: Any, nstep: int) -> list[tuple[np.ndarray, ...]]:
-    """The state and inputs the stage gives mj_step on each tick (one untimed run)."""
-    steps: list[tuple[np.ndarray, ...]] = []
-    step = mujoco.mj_step
+def run_stage(motion: Motion, steps: list[tuple[Any, ...]] | None = None) -> tuple[float, float]:
+    """One run of the track stage: its wall time and its control loop's (s). With ``steps``, the
+    model and the state and inputs of every ``mj_step`` call are appended to it (untimed use)."""
+    simulate, step = loop.simulate, mujoco.mj_step
+    looped = [0.0]
+    recorded: list[tuple[Any, ...]] = steps if steps is not None else []
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        started = time.perf_counter()
+        try:
+            return simulate(*args, **kwargs)
+        finally:
+            looped[0] += time.perf_counter() - started
 
     def recording(model: Any, data: Any, nstep: int = 1) -> None:
-        steps.append((data.qpos.copy(), data.qvel.copy(), data.ctrl.copy(), data.xfrc_applied.copy()))
+        recorded.append((model, nstep, data.qpos.copy(), data.qvel.copy(), data.act.copy(), data.ctrl.copy(),
+                      data.qfrc_applied.copy(), data.xfrc_applied.copy()))
         step(model, data, nstep=nstep)
 
-    mujoco.mj_step = recording
+    loop.simulate = timed  # type: ignore[assignment]
+    if steps is not None:
+        mujoco.mj_step = recording
     try:
-        simulate(character, reference, nstep=nstep, segments=SEGMENTS, assist=_assist(TrackConfig()))
+        context = StageContext(clip="speed", input_path=WALK, warn=lambda _: None)
+        started = time.perf_counter()
+        TrackStage().run({"rig": motion}, TrackConfig(), context)
+        return time.perf_counter() - started, looped[0]
     finally:
-        mujoco.mj_step = step
-    return steps
+        loop.simulate, mujoco.mj_step = simulate, step  # type: ignore[assignment]
 
 
-def measure(path: Path, rounds: int) -> tuple[float, float, float]:
-    config = TrackConfig()
+def measure(path: Path, rounds: int) -> tuple[float, float, float, float]:
+    """Simulated seconds, and the best stage, control-loop and bare-loop times (s)."""
     motion = on_rig(path)
-    nstep = max(1, int(round(1.0 / (config.control_rate * config.timestep))))
-    character = build_character(load_rig(config.rig), timestep_s=1.0 / (config.control_rate * nstep))
-    reference = build_reference(motion, character, config.control_rate)
-    recorded = record(character, reference, nstep)
-    stage_best = bare_best = float("inf")
+    steps: list[tuple[Any, ...]] = []
+    run_stage(motion, steps)
+    model = steps[0][0]
+    duration = len(steps) * steps[0][1] * model.opt.timestep
+    stage_best = loop_best = bare_best = float("inf")
     for _ in range(rounds):
+        stage, looped = run_stage(motion)
+        stage_best, loop_best = min(stage_best, stage), min(loop_best, looped)
+        # The bare loop replays the stage's own trajectory: MuJoCo does exactly the same work;
+        # only the control logic around mj_step is missing.
+        data = mujoco.MjData(model)
         start = time.perf_counter()
-        simulate(character, reference, nstep=nstep, segments=SEGMENTS, assist=_assist(config))
-        stage_best = min(stage_best, time.perf_counter() - start)
-        # The bare loop replays the stage's own trajectory: before each mj_step it restores the
-        # state and inputs the stage had there (recorded once, untimed), so MuJoCo does exactly the
-        # same work; only the control logic around mj_step is missing.
-        data = mujoco.MjData(character.model)
-        start = time.perf_counter()
-        for qpos, qvel, ctrl, xfrc in recorded:
+        for _, nstep, qpos, qvel, act, ctrl, qfrc, xfrc in steps:
             data.qpos[:] = qpos
             data.qvel[:] = qvel
+            data.act[:] = act
             data.ctrl[:] = ctrl
+            data.qfrc_applied[:] = qfrc
             data.xfrc_applied[:] = xfrc
-            mujoco.mj_step(character.model, data, nstep=nstep)
+            mujoco.mj_step(model, data, nstep=nstep)
         bare_best = min(bare_best, time.perf_counter() - start)
-    return reference.ticks * reference.dt, stage_best, bare_best
+    return duration, stage_best, loop_best, bare_best
 
 
 def main() -> int:
@@ -97,15 +104,15 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
     print(f"mujoco {mujoco.__version__}; best of {args.rounds} rounds")
-    print(f"{'clip':12s} {'sim s':>7s} {'stage s':>8s} {'mj_step s':>10s} {'realtime':>9s} {'overhead':>9s}")
+    print(f"{'clip':12s} {'sim s':>7s} {'stage s':>8s} {'loop s':>7s} {'mj_step s':>10s} {'realtime':>9s} {'overhead':>9s}")
     results = {}
     for name, path in (("CMU 02_01", CMU_WALK), ("demo walk", WALK)):
         if not path.is_file():
             print(f"{name:12s} (missing: {path})")
             continue
-        duration, stage, bare = results[name] = measure(path, args.rounds)
-        print(f"{name:12s} {duration:7.2f} {stage:8.3f} {bare:10.3f} {duration / stage:8.1f}x {stage / bare:8.2f}x")
-    duration, stage, bare = results["demo walk"]
+        duration, stage, looped, bare = results[name] = measure(path, args.rounds)
+        print(f"{name:12s} {duration:7.2f} {stage:8.3f} {looped:7.3f} {bare:10.3f} {duration / stage:8.1f}x {stage / bare:8.2f}x")
+    duration, stage, _, bare = results["demo walk"]
     print(f"realtime_factor={duration / stage:.1f} overhead_vs_mj_step={stage / bare:.2f}")
     return 0
 
