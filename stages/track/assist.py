@@ -61,13 +61,11 @@ class RootAssist:
                 begin, end = int(math.floor(push.start / dt + 0.5)), int(math.floor((push.start + push.duration) / dt + 0.5))
                 self.yielding_at[begin : end + after] = True
         self._yielding = False
+        self._root_xy = reference.root_pos[:, :2].tolist()  # per tick, as floats
         self._err = np.zeros(3)
         self._torque = np.zeros(3)
-        self.force_n = np.zeros(ticks)
-        self.vertical_n = np.zeros(ticks)
-        self.horizontal_n = np.zeros(ticks)
+        self.forces_n = np.zeros((ticks, 3))  # (T, 3) the slides' forces x, y, z (N), recorded per tick
         self.torque_nm = np.zeros(ticks)
-        self.impulse_ns = 0.0
 
     def yield_for(self, model: mujoco.MjModel, tick: int) -> None:
         """Let the horizontal pull go while a push on the trunk is taken, and take hold again after."""
@@ -90,8 +88,12 @@ class RootAssist:
         mujoco.mju_subQuat(self._err, reference.root_quat[tick], root_quat)
         # Firm while the pelvis is where the reference has it; back to the base stiffness as it
         # falls behind (a stiff hold then fights the legs that must carry it on).
-        drift = math.hypot(float(data.qpos[0] - reference.root_pos[tick, 0]), float(data.qpos[1] - reference.root_pos[tick, 1]))
-        firm = max(0.0, 1.0 - drift / config.orientation_relax_m) if firm_allowed else 0.0
+        if firm_allowed:
+            x, y = data.qpos[:2].tolist()
+            rx, ry = self._root_xy[tick]
+            firm = max(0.0, 1.0 - math.hypot(x - rx, y - ry) / config.orientation_relax_m)
+        else:
+            firm = 0.0
         self._err *= config.orientation_kp * (1.0 + (config.orientation_firm - 1.0) * firm)
         torque = self._torque
         mujoco.mju_rotVecQuat(torque, self._err, root_quat)
@@ -109,11 +111,25 @@ class RootAssist:
 
     def record(self, data: mujoco.MjData, tick: int) -> None:
         """After the tick's steps: the force the servos gave (N)."""
-        if not self.on:
-            return
-        fx, fy, fz = data.actuator_force[ASSIST].tolist()
-        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-        self.impulse_ns += norm * self.reference.dt
-        self.force_n[tick] = norm
-        self.vertical_n[tick] = fz
-        self.horizontal_n[tick] = math.sqrt(fx * fx + fy * fy)
+        if self.on:
+            self.forces_n[tick] = data.actuator_force[ASSIST]
+
+    @property
+    def force_n(self) -> np.ndarray:
+        """``(T,)`` the force's length per tick (N)."""
+        return np.asarray(np.linalg.norm(self.forces_n, axis=1))
+
+    @property
+    def vertical_n(self) -> np.ndarray:
+        """``(T,)`` its vertical part, up positive (N)."""
+        return self.forces_n[:, 2].copy()
+
+    @property
+    def horizontal_n(self) -> np.ndarray:
+        """``(T,)`` the length of its horizontal part (N)."""
+        return np.asarray(np.linalg.norm(self.forces_n[:, :2], axis=1))
+
+    @property
+    def impulse_ns(self) -> float:
+        """The impulse it gave over the run (N s)."""
+        return float(self.force_n.sum()) * self.reference.dt

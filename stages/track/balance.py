@@ -43,9 +43,16 @@ __all__ = ["BalanceMonitor", "heading_frame", "way"]
 
 
 def _tilt(quat: np.ndarray) -> float:
-    """Angle in degrees between a body's up axis (+Z) and the world's: the zz entry of its matrix."""
-    w, x, y, z = (float(v) for v in quat)
+    """Angle in degrees between a body's up axis (+Z) and the world's: the zz entry of its matrix
+    (``quat`` w, x, y, z)."""
+    _, x, y, _ = quat.tolist()
     return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+
+
+def _tilts(quats: np.ndarray) -> list[float]:
+    """:func:`_tilt` of each of ``quats`` ``(T, 4)``."""
+    zz = 1.0 - 2.0 * (quats[:, 1] ** 2 + quats[:, 2] ** 2)
+    return np.degrees(np.arccos(np.clip(zz, -1.0, 1.0))).tolist()
 
 
 def heading_frame(root_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +99,9 @@ class BalanceMonitor:
         model = self.character.model
         self._feet = {self.character.body_id("left_foot"), self.character.body_id("right_foot")}
         self._ground = model.geom("ground").id
-        self._reference_tilt = [_tilt(q) for q in self.reference.root_quat]
+        r = self.reference
+        self._reference_tilt = _tilts(r.root_quat)
+        self._root_pos, self._root_vel = r.root_pos.tolist(), r.root_vel.tolist()  # per tick, as floats
 
     def direction(self, data: mujoco.MjData, tick: int) -> str:
         going = (data.qpos[ROOT_POS] - self.reference.root_pos[tick]) + 0.2 * (data.qvel[ROOT_VEL] - self.reference.root_vel[tick])
@@ -114,17 +123,21 @@ class BalanceMonitor:
         return bool(np.any(com < lo) or np.any(com > hi))
 
     def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, reference: Reference, tick: int, dt: float) -> str | None:
-        d = data.qpos[ROOT_POS] - reference.root_pos[tick]
-        root_error = math.hypot(float(d[0]), float(d[1]))  # horizontal; MuJoCo's +Z is up
-        dropped = data.qpos[2] < self.hip_drop_ratio * reference.root_pos[tick][2]
-        force = data.actuator_force[ASSIST]
-        limits = self.character.model.actuator_forcerange[ASSIST, 1]
-        saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(force.tolist(), limits.tolist()))
+        x, y, z = data.qpos[ROOT_POS].tolist()
+        rx, ry, rz = self._root_pos[tick]
+        root_error = math.hypot(x - rx, y - ry)  # horizontal; MuJoCo's +Z is up
+        dropped = z < self.hip_drop_ratio * rz
+        saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(data.actuator_force[ASSIST].tolist(), model.actuator_forcerange[ASSIST, 1].tolist()))
         self._saturated_s = self._saturated_s + dt if saturated else 0.0
         tilt_excess = _tilt(data.qpos[ROOT_QUAT]) - self._reference_tilt[tick]
         t = tick * dt
         armed = any(start <= t <= end + self.after_push_s for start, end in self.pushed)
-        deviating = armed and math.hypot(float(data.qvel[0] - reference.root_vel[tick][0]), float(data.qvel[1] - reference.root_vel[tick][1])) > self.velocity_error_m_s
+        if armed:
+            vx, vy, _ = data.qvel[ROOT_VEL].tolist()
+            rvx, rvy, _ = self._root_vel[tick]
+            deviating = math.hypot(vx - rvx, vy - rvy) > self.velocity_error_m_s
+        else:
+            deviating = False
         lost = (
             root_error > (self.root_error_m if armed else self.drift_error_m)
             or dropped

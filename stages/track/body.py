@@ -24,7 +24,7 @@ import numpy as np
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.rig import Bone, Rig
 
-__all__ = ["TO_MUJOCO", "TO_MUJOCO_QUAT", "ROOT_POS", "ROOT_QUAT", "ROOT_VEL", "ROOT_SPIN", "SERVOS", "ASSIST", "ASSIST_HORIZONTAL", "ASSIST_VERTICAL",
+__all__ = ["as_index", "TO_MUJOCO", "TO_MUJOCO_QUAT", "ROOT_POS", "ROOT_QUAT", "ROOT_VEL", "ROOT_SPIN", "SERVOS", "ASSIST", "ASSIST_HORIZONTAL", "ASSIST_VERTICAL",
            "Character", "build_character", "set_gains", "set_assist"]
 
 # Named index sets of the root, whose qpos is laid out as a free joint's (three world slides, then
@@ -96,6 +96,15 @@ class Character:
         """Indices of the hinge DOFs of ``bones``."""
         wanted = [self.bones.index(b) for b in bones]
         return np.flatnonzero(np.isin(self.dof_bone, wanted))
+
+
+def as_index(indices: np.ndarray) -> np.ndarray | slice:
+    """``indices`` ``(N,)`` as a slice when they run consecutively (the DOFs of a limb, of the
+    upper body): indexing by it is a view, several times cheaper per control tick than a copy."""
+    n = len(indices)
+    if n and np.array_equal(indices, np.arange(indices[0], indices[0] + n)):
+        return slice(int(indices[0]), int(indices[0]) + n)
+    return indices
 
 
 def _mj(v: tuple[float, float, float] | np.ndarray) -> list[float]:

@@ -61,23 +61,30 @@ class FootGrip:
         speed = np.zeros((reference.ticks, len(self.feet)))
         speed[1:] = np.linalg.norm(np.diff(reference_feet, axis=0), axis=-1) / dt
         self.friction = grip.per_tick(speed)  # (T, F)
+        self._rows = self.friction.tolist()  # per tick, as floats
         self._geoms = [int(np.flatnonzero(model.geom_bodyid == f)[0]) for f in self.feet]
+        self._set: list[float] | None = None  # the frictions the feet have now
         ground = model.geom("ground").id
         model.geom_friction[ground, 0] = min(float(model.geom_friction[ground, 0]), grip.swing_friction)
 
     def set_on(self, model: mujoco.MjModel, tick: int) -> None:
-        """Give each foot its friction for ``tick``."""
-        model.geom_friction[self._geoms, 0] = self.friction[tick]
+        """Give each foot its friction for ``tick`` (the model is written only when it changes)."""
+        row = self._rows[tick]
+        if row != self._set:
+            model.geom_friction[self._geoms, 0] = row
+            self._set = row
 
     def stance(self, tick: int, on_ground: np.ndarray) -> list[int]:
         """The stance feet at ``tick`` (0 left, 1 right): the reference's foot grips and the foot
         was on the ground the tick before (``on_ground`` ``(B,)``, that tick's log row)."""
         full = self.grip.friction - 1e-9
-        return [n for n in range(len(self.feet)) if self.friction[tick, n] >= full and on_ground[self.feet[n] - 1]]
+        row = self._rows[tick]
+        return [n for n in range(len(self.feet)) if row[n] >= full and on_ground[self.feet[n] - 1]]
 
     def grip_from(self, tick: int) -> None:
         """Both feet grip from ``tick`` on (a fall)."""
         self.friction[tick:] = self.grip.friction
+        self._rows = self.friction.tolist()
 
 
 class ContactLog:

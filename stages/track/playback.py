@@ -15,7 +15,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .body import ROOT_VEL, Character
+from .body import ROOT_VEL, Character, as_index
 from .reference import Reference
 
 __all__ = ["Playback"]
@@ -28,13 +28,14 @@ class Playback:
         self._character, self._reference = character, reference
         self._hip = character.body_id("hip")
         self._jac_com = np.zeros((3, character.model.nv))  # d(centre of mass)/d(qvel); its root-slide block is the identity
-        self._q_adr = self._v_adr = np.zeros(0, dtype=int)
+        self._q_adr: np.ndarray | slice = np.zeros(0, dtype=int)
+        self._v_adr: np.ndarray | slice = self._q_adr
         self._q = self._qdot = np.zeros((reference.ticks, 0))
 
     def follow(self, dofs: np.ndarray) -> None:
         """Play back the hinge DOFs ``dofs`` from now on."""
         c, r = self._character, self._reference
-        self._q_adr, self._v_adr = c.qpos_adr[dofs], c.dof_adr[dofs]
+        self._q_adr, self._v_adr = as_index(c.qpos_adr[dofs]), as_index(c.dof_adr[dofs])
         self._q, self._qdot = r.q[:, dofs], r.qdot[:, dofs]
 
     def apply(self, model: mujoco.MjModel, data: mujoco.MjData, tick: int) -> None:

@@ -17,6 +17,7 @@ are not filtered: the servos still track every pose.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import mujoco
@@ -80,8 +81,15 @@ def low_passed(values: np.ndarray, rate_hz: float, cutoff_hz: float = VELOCITY_C
     (zero phase); unchanged when too short to filter or when the cutoff is above Nyquist."""
     if cutoff_hz >= 0.5 * rate_hz or len(values) <= 12:
         return values
-    b, a = butter(2, cutoff_hz / (0.5 * rate_hz))
+    b, a = _butterworth(cutoff_hz / (0.5 * rate_hz))
     return np.asarray(filtfilt(b, a, values, axis=0))
+
+
+@functools.lru_cache(maxsize=8)
+def _butterworth(cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """The second-order low-pass's coefficients for ``cutoff`` (a fraction of Nyquist)."""
+    b, a = butter(2, cutoff)
+    return np.asarray(b), np.asarray(a)
 
 
 def model_states(character: Character, root_pos: np.ndarray, root_quat: np.ndarray, angles: np.ndarray) -> np.ndarray:

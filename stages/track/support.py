@@ -21,12 +21,13 @@ Frames: MuJoCo's (+Z up). Shapes: ``foot_friction`` ``(2,)`` per foot, left then
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
-from .body import ROOT_POS, ROOT_VEL, Character
+from .body import ROOT_POS, ROOT_VEL, Character, as_index
 
 __all__ = ["LegSupport"]
 
@@ -35,7 +36,10 @@ LEGS = (("left_upper_leg", "left_lower_leg", "left_foot"), ("right_upper_leg", "
 
 @dataclass
 class LegSupport:
-    """Applies the stance legs' support torques to ``data.qfrc_applied`` once per control tick."""
+    """Applies the stance legs' support torques to ``data.qfrc_applied`` once per control tick.
+
+    Per tick the arithmetic is on Python floats: a handful of three-vectors, for which NumPy's
+    per-call cost is larger than the work."""
 
     character: Character
     weight_fraction: float
@@ -43,46 +47,66 @@ class LegSupport:
     friction: float
     kp: float  # the root assist's stiffness (N/m) and damping (N s/m)
     kd: float
-    _legs: list[np.ndarray] = field(init=False)
+    _legs: list[np.ndarray | slice] = field(init=False)
     _feet: tuple[int, int] = field(init=False)
-    _jac: np.ndarray = field(init=False)
+    _force: np.ndarray = field(init=False)
+    _no_torque: np.ndarray = field(init=False)
+    _through: np.ndarray = field(init=False)  # (nv,) J^T f of the feet's forces
 
     def __post_init__(self) -> None:
         c = self.character
-        self._legs = [c.dof_adr[c.dofs_of(bones)] for bones in LEGS]
+        self._legs = [as_index(c.dof_adr[c.dofs_of(bones)]) for bones in LEGS]
         self._feet = (c.body_id("left_foot"), c.body_id("right_foot"))
-        self._jac = np.zeros((3, c.model.nv))
+        self._force, self._no_torque = np.zeros(3), np.zeros(3)
+        self._through = np.zeros(c.model.nv)
 
     @property
     def active(self) -> bool:
         return self.weight_fraction > 0 or self.balance > 0
 
-    def wanted(self, data: mujoco.MjData, root_pos: np.ndarray, root_vel: np.ndarray, yielding: bool) -> np.ndarray:
-        """The force ``(3,)`` wanted of the floor this tick (N), upward and within friction."""
-        want = np.array([0.0, 0.0, self.weight_fraction * self.character.total_mass_kg * 9.81])
+    def wanted(self, data: mujoco.MjData, root_pos: Sequence[float], root_vel: Sequence[float], yielding: bool) -> tuple[float, float, float]:
+        """The force (x, y, z) wanted of the floor this tick (N), upward and within friction;
+        ``root_pos`` and ``root_vel``: the reference root's (3 each)."""
+        fx = fy = 0.0
+        fz = self.weight_fraction * self.character.total_mass_kg * 9.81
         if self.balance > 0 and not yielding:
-            want += self.balance * (self.kp * (root_pos - data.qpos[ROOT_POS]) + self.kd * (root_vel - data.qvel[ROOT_VEL]))
-        want[2] = max(0.0, float(want[2]))
-        side = math.hypot(float(want[0]), float(want[1]))
-        if side > self.friction * want[2]:
-            want[:2] *= self.friction * want[2] / side
-        return want
+            x, y, z = data.qpos[ROOT_POS].tolist()
+            vx, vy, vz = data.qvel[ROOT_VEL].tolist()
+            kp, kd, b = self.kp, self.kd, self.balance
+            fx = b * (kp * (float(root_pos[0]) - x) + kd * (float(root_vel[0]) - vx))
+            fy = b * (kp * (float(root_pos[1]) - y) + kd * (float(root_vel[1]) - vy))
+            fz += b * (kp * (float(root_pos[2]) - z) + kd * (float(root_vel[2]) - vz))
+        fz = max(0.0, fz)
+        side = math.hypot(fx, fy)
+        if side > self.friction * fz:
+            scale = self.friction * fz / side
+            fx, fy = fx * scale, fy * scale
+        return fx, fy, fz
 
-    def apply(self, model: mujoco.MjModel, data: mujoco.MjData, stance: list[int], foot_friction: np.ndarray,
-              root_pos: np.ndarray, root_vel: np.ndarray, yielding: bool) -> None:
+    def apply(self, model: mujoco.MjModel, data: mujoco.MjData, stance: list[int], foot_friction: Sequence[float],
+              root_pos: Sequence[float], root_vel: Sequence[float], yielding: bool) -> None:
         """Add the stance legs' torques to ``data.qfrc_applied`` (``stance``: feet 0 and/or 1)."""
         if not stance:
             return
-        want = self.wanted(data, root_pos, root_vel, yielding)
-        com = data.subtree_com[1]
-        shares = [1.0 / (math.hypot(float(com[0] - data.xpos[self._feet[n], 0]), float(com[1] - data.xpos[self._feet[n], 1])) + 0.05) for n in stance]
+        fx, fy, fz = self.wanted(data, root_pos, root_vel, yielding)
+        com_x, com_y = data.subtree_com[1, :2].tolist()
+        shares = []
+        for n in stance:
+            foot_x, foot_y = data.xpos[self._feet[n], :2].tolist()
+            shares.append(1.0 / (math.hypot(com_x - foot_x, com_y - foot_y) + 0.05))
         total = sum(shares)
+        force, through = self._force, self._through
+        through[:] = 0.0
         for n, share in zip(stance, shares):
-            force = want * (share / total)
-            side = math.hypot(float(force[0]), float(force[1]))
-            grip = self.friction * float(foot_friction[n]) * float(force[2])
+            part = share / total
+            sx, sy, sz = fx * part, fy * part, fz * part
+            side = math.hypot(sx, sy)
+            grip = self.friction * float(foot_friction[n]) * sz
             if side > grip:  # a foot that slides cannot push sideways
-                force[:2] *= grip / side
-            mujoco.mj_jacBody(model, data, self._jac, None, self._feet[n])
+                sx, sy = sx * grip / side, sy * grip / side
+            force[0], force[1], force[2] = sx, sy, sz
+            foot = self._feet[n]
+            mujoco.mj_applyFT(model, data, force, self._no_torque, data.xpos[foot], foot, through)  # J^T f, foot to root
+        for n in stance:
             legs = self._legs[n]
-            data.qfrc_applied[legs] -= self._jac[:, legs].T @ force
+            data.qfrc_applied[legs] -= through[legs]
