@@ -14,6 +14,9 @@ clamped to the bone's limit. Parent and child bodies never collide (MuJoCo's par
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -155,7 +158,26 @@ def build_character(rig: Rig, *, timestep_s: float, ground_friction: float = 1.0
 
     ``decorate`` may change the spec before it is compiled: the preview adds its floor texture,
     lights and offscreen buffer size. It must not add bodies or joints.
+
+    Undecorated characters are compiled once per rig, step and friction (a batch's clips share
+    them) and each call gets its own copy of the model: a run may change its model's gains and
+    friction without touching another's. The index and gain arrays are shared, read-only.
     """
+    if decorate is not None:
+        return _compile(rig, timestep_s=timestep_s, ground_friction=ground_friction, decorate=decorate)
+    compiled = _compiled(rig, timestep_s, ground_friction)
+    return dataclasses.replace(compiled, model=copy.copy(compiled.model))
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(rig: Rig, timestep_s: float, ground_friction: float) -> Character:
+    character = _compile(rig, timestep_s=timestep_s, ground_friction=ground_friction, decorate=None)
+    for name in ("dof_bone", "dof_axes", "qpos_adr", "dof_adr", "kp", "kd", "lower", "upper"):
+        getattr(character, name).setflags(write=False)
+    return character
+
+
+def _compile(rig: Rig, *, timestep_s: float, ground_friction: float, decorate: Callable[[mujoco.MjSpec], None] | None) -> Character:
     spec = mujoco.MjSpec()
     spec.modelname = f"mocap_{rig.name}"
     spec.option.timestep = timestep_s
