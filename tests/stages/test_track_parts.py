@@ -171,3 +171,21 @@ def test_the_contact_log_records_the_bones_on_the_ground_and_their_first_touch()
     mujoco.mj_forward(model, data)
     log.record(model, data, 2, 0.03)
     assert {"hip", "torso", "neck"} <= set(log.first_contact) and set(log.first_contact.values()) == {0.03}
+
+
+def test_each_character_has_a_model_of_its_own() -> None:
+    # Characters are compiled once and copied: what one run changes in its model (gains, the
+    # feet's friction) must not reach another's, and the shared arrays cannot be changed at all.
+    rig = load_rig()
+    first, second = build_character(rig, timestep_s=0.005), build_character(rig, timestep_s=0.005)
+    assert first.model is not second.model
+    friction = float(second.model.geom_friction[1, 0])
+    first.model.geom_friction[1, 0] = friction + 0.5
+    first.model.actuator_gainprm[0, 0] *= 3.0
+    assert second.model.geom_friction[1, 0] == friction
+    assert second.model.actuator_gainprm[0, 0] == pytest.approx(second.kp[0])
+    assert build_character(rig, timestep_s=0.005).model.geom_friction[1, 0] == friction
+    with pytest.raises(ValueError):
+        first.kp[0] = 0.0
+    # Another step is another model.
+    assert build_character(rig, timestep_s=0.0025).model.opt.timestep == 0.0025
