@@ -40,6 +40,7 @@ def split_angles(
     """
     frames = local_quat_wxyz.shape[0]
     out = np.zeros((frames, len(dof_bone)))
+    by_order: dict[str, list[tuple[IntArray, tuple[float, ...], int]]] = {}  # ball and universal joints, free of limits
     for bone in np.unique(dof_bone):
         dofs = np.flatnonzero(dof_bone == bone)
         q = local_quat_wxyz[:, bone]
@@ -51,11 +52,17 @@ def split_angles(
         letters, signs = zip(*(_letter(dof_axes[d]) for d in dofs))
         order = "".join(letters) + "".join(c for c in _LETTERS if c not in letters)
         if limits is None:
-            angles = rot.to_euler(q, order)
-        else:
-            angles = _nearest_solution(rot.to_euler(q[None], order)[0], signs, limits[0][dofs], limits[1][dofs])
+            by_order.setdefault(order, []).append((dofs, signs, int(bone)))
+            continue
+        angles = _nearest_solution(rot.to_euler(q[None], order)[0], signs, limits[0][dofs], limits[1][dofs])
         for i, d in enumerate(dofs):
             out[:, d] = signs[i] * angles[:, i]
+    # The bones that share an Euler order in one call: the same arithmetic element by element.
+    for order, joints in by_order.items():
+        angles = rot.to_euler(local_quat_wxyz[:, [bone for _, _, bone in joints]], order)  # (F, J, 3)
+        for j, (dofs, signs, _) in enumerate(joints):
+            for i, d in enumerate(dofs):
+                out[:, d] = signs[i] * angles[:, j, i]
     return out
 
 
@@ -85,7 +92,13 @@ def _nearest_solution(angles: FloatArray, signs: tuple[float, ...], lower: Float
 def compose_angles(angles: FloatArray, dof_bone: IntArray, dof_axes: FloatArray, num_bones: int) -> FloatArray:
     """Local rotations ``(F, B, 4)`` from DOF angles ``(F, D)``; bones without DOFs stay identity."""
     local = rot.identity((angles.shape[0], num_bones))
-    for d in range(len(dof_bone)):
-        bone = int(dof_bone[d])
-        local[:, bone] = rot.multiply(local[:, bone], rot.from_axis_angle(dof_axes[d], angles[:, d]))
+    hinges = rot.from_axis_angle(np.asarray(dof_axes)[None], angles)  # (F, D, 4)
+    # Each bone's k-th DOF (outermost first) in one product over the bones that have one.
+    position = np.zeros(len(dof_bone), dtype=np.int64)
+    for d in range(1, len(dof_bone)):
+        position[d] = position[d - 1] + 1 if dof_bone[d] == dof_bone[d - 1] else 0
+    for k in range(int(position.max(initial=-1)) + 1):
+        dofs = np.flatnonzero(position == k)
+        bones = np.asarray(dof_bone)[dofs]
+        local[:, bones] = rot.multiply(local[:, bones], hinges[:, dofs])
     return local
