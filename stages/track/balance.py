@@ -102,6 +102,11 @@ class BalanceMonitor:
         r = self.reference
         self._reference_tilt = _tilts(r.root_quat)
         self._root_pos, self._root_vel = r.root_pos.tolist(), r.root_vel.tolist()  # per tick, as floats
+        t = np.arange(r.ticks) * r.dt
+        armed = np.zeros(r.ticks, dtype=bool)
+        for start, end in self.pushed:
+            armed |= (start <= t) & (t <= end + self.after_push_s)
+        self._armed = armed.tolist()  # per tick: around a perturbation
 
     def direction(self, data: mujoco.MjData, tick: int) -> str:
         going = (data.qpos[ROOT_POS] - self.reference.root_pos[tick]) + 0.2 * (data.qvel[ROOT_VEL] - self.reference.root_vel[tick])
@@ -127,11 +132,12 @@ class BalanceMonitor:
         rx, ry, rz = self._root_pos[tick]
         root_error = math.hypot(x - rx, y - ry)  # horizontal; MuJoCo's +Z is up
         dropped = z < self.hip_drop_ratio * rz
-        saturated = any(limit > 0 and abs(f) >= 0.98 * limit for f, limit in zip(data.actuator_force[ASSIST].tolist(), model.actuator_forcerange[ASSIST, 1].tolist()))
+        fx, fy, fz = data.actuator_force[ASSIST].tolist()
+        lx, ly, lz = model.actuator_forcerange[ASSIST, 1].tolist()
+        saturated = (lx > 0 and abs(fx) >= 0.98 * lx) or (ly > 0 and abs(fy) >= 0.98 * ly) or (lz > 0 and abs(fz) >= 0.98 * lz)
         self._saturated_s = self._saturated_s + dt if saturated else 0.0
         tilt_excess = _tilt(data.qpos[ROOT_QUAT]) - self._reference_tilt[tick]
-        t = tick * dt
-        armed = any(start <= t <= end + self.after_push_s for start, end in self.pushed)
+        armed = self._armed[tick]
         if armed:
             vx, vy, _ = data.qvel[ROOT_VEL].tolist()
             rvx, rvy, _ = self._root_vel[tick]

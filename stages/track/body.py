@@ -97,8 +97,8 @@ class Character:
 
     def dofs_of(self, bones: tuple[str, ...] | list[str]) -> np.ndarray:
         """Indices of the hinge DOFs of ``bones``."""
-        wanted = [self.bones.index(b) for b in bones]
-        return np.flatnonzero(np.isin(self.dof_bone, wanted))
+        wanted = {self.bones.index(b) for b in bones}
+        return np.array([d for d, bone in enumerate(self.dof_bone.tolist()) if bone in wanted], dtype=np.int64)
 
 
 def as_index(indices: np.ndarray) -> np.ndarray | slice:

@@ -68,10 +68,13 @@ class FootGrip:
         model.geom_friction[ground, 0] = min(float(model.geom_friction[ground, 0]), grip.swing_friction)
 
     def set_on(self, model: mujoco.MjModel, tick: int) -> None:
-        """Give each foot its friction for ``tick`` (the model is written only when it changes)."""
+        """Give each foot its friction for ``tick`` (the model is written only where it changes)."""
         row = self._rows[tick]
         if row != self._set:
-            model.geom_friction[self._geoms, 0] = row
+            friction = model.geom_friction
+            for geom, value, now in zip(self._geoms, row, self._set or (None,) * len(row)):
+                if value != now:
+                    friction[geom, 0] = value
             self._set = row
 
     def stance(self, tick: int, on_ground: np.ndarray) -> list[int]:
@@ -79,7 +82,11 @@ class FootGrip:
         was on the ground the tick before (``on_ground`` ``(B,)``, that tick's log row)."""
         full = self.grip.friction - 1e-9
         row = self._rows[tick]
-        return [n for n in range(len(self.feet)) if row[n] >= full and on_ground[self.feet[n] - 1]]
+        stance = []
+        for n, foot in enumerate(self.feet):
+            if row[n] >= full and on_ground[foot - 1]:
+                stance.append(n)
+        return stance
 
     def grip_from(self, tick: int) -> None:
         """Both feet grip from ``tick`` on (a fall)."""

@@ -89,24 +89,27 @@ class LegSupport:
         if not stance:
             return
         fx, fy, fz = self.wanted(data, root_pos, root_vel, yielding)
-        com_x, com_y = data.subtree_com[1, :2].tolist()
-        shares = []
-        for n in stance:
-            foot_x, foot_y = data.xpos[self._feet[n], :2].tolist()
-            shares.append(1.0 / (math.hypot(com_x - foot_x, com_y - foot_y) + 0.05))
-        total = sum(shares)
-        force, through = self._force, self._through
+        xpos, feet = data.xpos, self._feet
+        if len(stance) == 1:
+            parts: list[tuple[int, float]] = [(stance[0], 1.0)]
+        else:  # more to the foot nearer the centre of mass
+            com_x, com_y = data.subtree_com[1, :2].tolist()
+            shares = []
+            for n in stance:
+                foot_x, foot_y = xpos[feet[n], :2].tolist()
+                shares.append(1.0 / (math.hypot(com_x - foot_x, com_y - foot_y) + 0.05))
+            total = sum(shares)
+            parts = [(n, share / total) for n, share in zip(stance, shares)]
+        force, through, qfrc = self._force, self._through, data.qfrc_applied
         through[:] = 0.0
-        for n, share in zip(stance, shares):
-            part = share / total
+        for n, part in parts:
             sx, sy, sz = fx * part, fy * part, fz * part
             side = math.hypot(sx, sy)
             grip = self.friction * float(foot_friction[n]) * sz
             if side > grip:  # a foot that slides cannot push sideways
                 sx, sy = sx * grip / side, sy * grip / side
             force[0], force[1], force[2] = sx, sy, sz
-            foot = self._feet[n]
-            mujoco.mj_applyFT(model, data, force, self._no_torque, data.xpos[foot], foot, through)  # J^T f, foot to root
-        for n in stance:
-            legs = self._legs[n]
-            data.qfrc_applied[legs] -= through[legs]
+            foot = feet[n]
+            mujoco.mj_applyFT(model, data, force, self._no_torque, xpos[foot], foot, through)  # J^T f, from the foot to the root
+            legs = self._legs[n]  # this foot's force reaches only the root and its own leg
+            qfrc[legs] -= through[legs]
