@@ -41,8 +41,9 @@ class Playback:
     def apply(self, model: mujoco.MjModel, data: mujoco.MjData, tick: int) -> None:
         """Set the followed joints to the reference's pose and velocity at ``tick``."""
         mujoco.mj_jacSubtreeCom(model, data, self._jac_com, self._hip)
+        qvel, v_adr = data.qvel, self._v_adr
         qdot = self._qdot[tick]
-        change = qdot - data.qvel[self._v_adr]
+        change = qdot - qvel[v_adr]
         data.qpos[self._q_adr] = self._q[tick]
-        data.qvel[self._v_adr] = qdot
-        data.qvel[ROOT_VEL] -= self._jac_com[:, self._v_adr] @ change
+        qvel[v_adr] = qdot
+        qvel[ROOT_VEL] -= self._jac_com[:, v_adr] @ change

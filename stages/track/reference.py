@@ -106,10 +106,11 @@ def body_positions(character: Character, qpos: np.ndarray) -> np.ndarray:
     model = character.model
     data = mujoco.MjData(model)
     out = np.empty((qpos.shape[0], len(character.bones), 3))
-    for i, state in enumerate(qpos):
-        data.qpos[:] = state
+    state, bodies = data.qpos, data.xpos[1:]  # views of the data's own arrays, taken once
+    for i, row in enumerate(qpos):
+        state[:] = row
         mujoco.mj_kinematics(model, data)
-        out[i] = data.xpos[1:]
+        out[i] = bodies
     return out
 
 
