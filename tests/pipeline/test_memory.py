@@ -29,6 +29,10 @@ _PROBE = textwrap.dedent(
 
 def _faults(mode: str) -> int:
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    # NumPy asks for transparent huge pages for its large arrays: whether the kernel has them free
+    # at the moment changes the count of page faults (21,900 instead of 27,000 by default, on a
+    # loaded machine), not the allocator's reuse that is measured here. Ordinary pages only.
+    env["NUMPY_MADVISE_HUGEPAGE"] = "0"
     done = subprocess.run([sys.executable, "-c", _PROBE, mode], capture_output=True, text=True, env=env, check=True)
     return int(done.stdout.strip())
 
