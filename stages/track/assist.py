@@ -61,7 +61,6 @@ class RootAssist:
                 begin, end = int(math.floor(push.start / dt + 0.5)), int(math.floor((push.start + push.duration) / dt + 0.5))
                 self.yielding_at[begin : end + after] = True
         self._yielding = False
-        self._root_xy = reference.root_pos[:, :2].tolist()  # per tick, as floats
         self._err = np.zeros(3)
         self._torque = np.zeros(3)
         self.forces_n = np.zeros((ticks, 3))  # (T, 3) the slides' forces x, y, z (N), recorded per tick
@@ -90,7 +89,7 @@ class RootAssist:
         # falls behind (a stiff hold then fights the legs that must carry it on).
         if firm_allowed:
             x, y = data.qpos[:2].tolist()
-            rx, ry = self._root_xy[tick]
+            rx, ry, _ = reference.root_pos_rows[tick]
             firm = max(0.0, 1.0 - math.hypot(x - rx, y - ry) / config.orientation_relax_m)
         else:
             firm = 0.0

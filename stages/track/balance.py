@@ -101,7 +101,6 @@ class BalanceMonitor:
         self._ground = model.geom("ground").id
         r = self.reference
         self._reference_tilt = _tilts(r.root_quat)
-        self._root_pos, self._root_vel = r.root_pos.tolist(), r.root_vel.tolist()  # per tick, as floats
         t = np.arange(r.ticks) * r.dt
         armed = np.zeros(r.ticks, dtype=bool)
         for start, end in self.pushed:
@@ -129,7 +128,7 @@ class BalanceMonitor:
 
     def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, reference: Reference, tick: int, dt: float) -> str | None:
         x, y, z = data.qpos[ROOT_POS].tolist()
-        rx, ry, rz = self._root_pos[tick]
+        rx, ry, rz = reference.root_pos_rows[tick]
         root_error = math.hypot(x - rx, y - ry)  # horizontal; MuJoCo's +Z is up
         dropped = z < self.hip_drop_ratio * rz
         fx, fy, fz = data.actuator_force[ASSIST].tolist()
@@ -140,7 +139,7 @@ class BalanceMonitor:
         armed = self._armed[tick]
         if armed:
             vx, vy, _ = data.qvel[ROOT_VEL].tolist()
-            rvx, rvy, _ = self._root_vel[tick]
+            rvx, rvy, _ = reference.root_vel_rows[tick]
             deviating = math.hypot(vx - rvx, vy - rvy) > self.velocity_error_m_s
         else:
             deviating = False

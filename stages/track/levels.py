@@ -80,7 +80,7 @@ class LevelState:
     def changed(self) -> tuple[int, str | None, bool] | None:
         """The state (level, the active segments, the torso taken too) when it changed since the
         last call, else None: gains and playback change only then."""
-        state = (self.level, ",".join(sorted(self.active)) or None, self.torso_on) if self.active else (self.level, None, self.torso_on)
+        state = (self.level, ",".join(sorted(self.active)) if self.active else None, self.torso_on)
         if state == self._last:
             return None
         self._last = state

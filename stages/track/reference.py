@@ -75,6 +75,17 @@ class Reference:
     def ticks(self) -> int:
         return int(self.q.shape[0])
 
+    @functools.cached_property
+    def root_pos_rows(self) -> list[list[float]]:
+        """:attr:`root_pos` as Python floats, a row per tick: what the control loop's per-tick
+        arithmetic reads (a NumPy row costs more to take than its three numbers to use)."""
+        return list(self.root_pos.tolist())
+
+    @functools.cached_property
+    def root_vel_rows(self) -> list[list[float]]:
+        """:attr:`root_vel` as Python floats, a row per tick."""
+        return list(self.root_vel.tolist())
+
 
 def low_passed(values: np.ndarray, rate_hz: float, cutoff_hz: float = VELOCITY_CUTOFF_HZ) -> np.ndarray:
     """``values`` ``(T, ...)`` sampled at ``rate_hz`` without their content above ``cutoff_hz``

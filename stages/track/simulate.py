@@ -204,7 +204,6 @@ class _Run:
         self.result.level_per_tick = np.ones(reference.ticks, dtype=int)
         self.result.ground_contact = self.contacts.ground_contact
         self.highest_hip = float(reference.root_pos[:, 2].max())
-        self._root_pos, self._root_vel = reference.root_pos.tolist(), reference.root_vel.tolist()  # per tick, as floats
         # The pushes' own impulses may speed the body up that much more (a user's blow is not a throw).
         fastest = float(np.linalg.norm(reference.root_vel, axis=1).max()) if reference.ticks else 0.0
         self.fastest = fastest + sum(float(np.linalg.norm(p.force_world)) * p.duration for p in pushes) / character.total_mass_kg
@@ -240,7 +239,7 @@ class _Run:
         data.qfrc_applied[:] = 0.0
         if self.state.level < 3 and self.support.active and tick > 0:
             stance = self.grip.stance(tick, self.contacts.ground_contact[tick - 1])
-            self.support.apply(model, data, stance, self.grip.friction[tick], self._root_pos[tick], self._root_vel[tick], bool(self.assist.yielding_at[tick]))
+            self.support.apply(model, data, stance, self.grip.friction[tick], self.reference.root_pos_rows[tick], self.reference.root_vel_rows[tick], bool(self.assist.yielding_at[tick]))
 
     def _push(self, tick: int) -> set[str]:
         """The pushes acting at ``tick`` on their bodies; returns the segments they hit."""
