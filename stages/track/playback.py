@@ -14,11 +14,26 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import njit
 
-from .body import ROOT_VEL, Character, as_index
+from .body import Character
 from .reference import Reference
 
 __all__ = ["Playback"]
+
+
+@njit(cache=True, nogil=True)
+def _play(jac_com: np.ndarray, q_adr: np.ndarray, v_adr: np.ndarray, q: np.ndarray, qdot: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Set ``qpos[q_adr]`` to ``q`` and ``qvel[v_adr]`` to ``qdot`` ``(P,)``, the root's linear
+    velocity ``qvel[0:3]`` taking up the change of the centre of mass's velocity (``jac_com``
+    ``(3, nv)``, whose root-slide block is the identity)."""
+    for j in range(v_adr.shape[0]):
+        v = v_adr[j]
+        change = qdot[j] - qvel[v]
+        for i in range(3):
+            qvel[i] -= jac_com[i, v] * change
+        qvel[v] = qdot[j]
+        qpos[q_adr[j]] = q[j]
 
 
 class Playback:
@@ -28,22 +43,17 @@ class Playback:
         self._character, self._reference = character, reference
         self._hip = character.body_id("hip")
         self._jac_com = np.zeros((3, character.model.nv))  # d(centre of mass)/d(qvel); its root-slide block is the identity
-        self._q_adr: np.ndarray | slice = np.zeros(0, dtype=int)
-        self._v_adr: np.ndarray | slice = self._q_adr
+        self._q_adr = self._v_adr = np.zeros(0, dtype=np.int64)
         self._q = self._qdot = np.zeros((reference.ticks, 0))
 
     def follow(self, dofs: np.ndarray) -> None:
         """Play back the hinge DOFs ``dofs`` from now on."""
         c, r = self._character, self._reference
-        self._q_adr, self._v_adr = as_index(c.qpos_adr[dofs]), as_index(c.dof_adr[dofs])
-        self._q, self._qdot = r.q[:, dofs], r.qdot[:, dofs]
+        self._q_adr = np.ascontiguousarray(c.qpos_adr[dofs], dtype=np.int64)
+        self._v_adr = np.ascontiguousarray(c.dof_adr[dofs], dtype=np.int64)
+        self._q, self._qdot = np.ascontiguousarray(r.q[:, dofs]), np.ascontiguousarray(r.qdot[:, dofs])
 
     def apply(self, model: mujoco.MjModel, data: mujoco.MjData, tick: int) -> None:
         """Set the followed joints to the reference's pose and velocity at ``tick``."""
         mujoco.mj_jacSubtreeCom(model, data, self._jac_com, self._hip)
-        qvel, v_adr = data.qvel, self._v_adr
-        qdot = self._qdot[tick]
-        change = qdot - qvel[v_adr]
-        data.qpos[self._q_adr] = self._q[tick]
-        qvel[v_adr] = qdot
-        qvel[ROOT_VEL] -= self._jac_com[:, v_adr] @ change
+        _play(self._jac_com, self._q_adr, self._v_adr, self._q[tick], self._qdot[tick], data.qpos, data.qvel)
