@@ -103,6 +103,11 @@ class TrackConfig:
             servos and the root assist.
         leg_balance: the share of the root assist's pull toward the reference root that the
             stance legs give through the floor, within friction.
+        leg_feed_forward: the share of the body's mass times the reference centre of mass's
+            acceleration that the stance legs ask of the floor (a walker's braking and push-off).
+        stance_ik: the share of the change of the stance legs' setpoints that puts the pelvis on its
+            reference over the feet where they stand (``.stance_legs``); 0 tracks the reference's
+            leg angles as they are.
         swing_friction: friction of a foot whose reference is swinging (the planted foot's is 1):
             a swinging foot that scuffs the ground slides on instead of tripping the body. 1 makes
             every foot grip alike.
@@ -128,7 +133,9 @@ class TrackConfig:
     settle_time: float = 0.3
     swing_friction: float = 0.2
     leg_support: float = 1.0
-    leg_balance: float = 0.5
+    leg_balance: float = 1.0
+    leg_feed_forward: float = 1.0
+    stance_ik: float = 0.7
     fall_style: Literal["tracked", "ragdoll"] = "tracked"
     fall_blend: float = 0.3
     falls: str = ""
@@ -145,6 +152,9 @@ class TrackConfig:
                 raise ConfigError(f"stages.track.{key}: expected a positive multiplier, got {getattr(self, key)}")
         if not 0 < self.swing_friction <= 1:
             raise ConfigError(f"stages.track.swing_friction: expected a friction in (0, 1], got {self.swing_friction}")
+        for key in ("leg_support", "leg_balance", "leg_feed_forward", "stance_ik"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"stages.track.{key}: expected 0 (off) or a positive share, got {getattr(self, key)}")
         if self.root_assist < 0:
             raise ConfigError(f"stages.track.root_assist: expected 0 (off) or a positive fraction of body weight, got {self.root_assist}")
 
@@ -287,7 +297,8 @@ class TrackStage(Stage[TrackConfig]):
                     segments=SEGMENTS,
                     pushes=_pushes(perturbations, motion),
                     assist=Assist(max_force_fraction=config.root_assist, horizontal_fraction=config.root_assist_horizontal,
-                                  leg_support=config.leg_support, leg_balance=config.leg_balance),
+                                  leg_support=config.leg_support, leg_balance=config.leg_balance, leg_feed_forward=config.leg_feed_forward,
+                                  stance_ik=config.stance_ik),
                     levels=Levels(torso_threshold=config.torso_threshold, settle_threshold=config.settle_threshold, settle_s=config.settle_time),
                     grip=Grip(swing_friction=config.swing_friction),
                     kp_scale=config.kp_scale,

@@ -58,6 +58,8 @@ class Reference:
         jumps: ``(D,)`` number of ticks each hinge's reference turned faster than
             :data:`MAX_JOINT_SPEED_RAD_S` (a jump in the motion); its ``qdot`` is capped there.
         body_pos: ``(T, B, 3)`` world positions of the bone bodies' origins on the reference.
+        com_acc: ``(T, 3)`` the acceleration of the reference's centre of mass (m/s^2), from
+            second differences low-passed like the velocities.
     """
 
     dt: float
@@ -70,6 +72,7 @@ class Reference:
     clamped: np.ndarray
     jumps: np.ndarray
     body_pos: np.ndarray
+    com_acc: np.ndarray
 
     @property
     def ticks(self) -> int:
@@ -80,6 +83,11 @@ class Reference:
         """:attr:`root_pos` as Python floats, a row per tick: what the control loop's per-tick
         arithmetic reads (a NumPy row costs more to take than its three numbers to use)."""
         return list(self.root_pos.tolist())
+
+    @functools.cached_property
+    def com_acc_rows(self) -> list[list[float]]:
+        """:attr:`com_acc` as Python floats, a row per tick."""
+        return list(self.com_acc.tolist())
 
     @functools.cached_property
     def root_vel_rows(self) -> list[list[float]]:
@@ -114,15 +122,23 @@ def model_states(character: Character, root_pos: np.ndarray, root_quat: np.ndarr
 
 def body_positions(character: Character, qpos: np.ndarray) -> np.ndarray:
     """World positions ``(T, B, 3)`` of the bone bodies' origins (MuJoCo frame) for states ``qpos``."""
+    return _positions(character, qpos)[0]
+
+
+def _positions(character: Character, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bone bodies' origins ``(T, B, 3)`` and the centre of mass ``(T, 3)`` for states ``qpos``."""
     model = character.model
     data = mujoco.MjData(model)
     out = np.empty((qpos.shape[0], len(character.bones), 3))
-    state, bodies = data.qpos, data.xpos[1:]  # views of the data's own arrays, taken once
+    centres = np.empty_like(out)
+    state, bodies, body_com = data.qpos, data.xpos[1:], data.xipos[1:]  # views of the data's own arrays, taken once
     for i, row in enumerate(qpos):
         state[:] = row
         mujoco.mj_kinematics(model, data)
         out[i] = bodies
-    return out
+        centres[i] = body_com
+    mass = model.body_mass[1:]
+    return out, np.einsum("tbk,b->tk", centres, mass / float(mass.sum()))
 
 
 def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:
@@ -179,6 +195,11 @@ def build_reference(motion: Motion, character: Character, control_rate_hz: float
     if ticks > 1:
         qdot[0], vel[0] = qdot[1], vel[1]
     qdot = np.clip(low_passed(qdot, control_rate_hz), -MAX_JOINT_SPEED_RAD_S, MAX_JOINT_SPEED_RAD_S)
+    body_pos, com = _positions(character, model_states(character, pos, quat, q))
+    com_acc = np.zeros_like(com)
+    if ticks > 2:  # the centre of mass's acceleration, low-passed as the velocities are
+        com_acc[1:-1] = (com[2:] - 2 * com[1:-1] + com[:-2]) / (dt * dt)
+        com_acc = low_passed(com_acc, control_rate_hz)
     vel = low_passed(vel, control_rate_hz)
     return Reference(dt=dt, q=q, qdot=qdot, qddot=qddot, root_pos=pos, root_quat=quat, root_vel=vel, clamped=clamped, jumps=jumps,
-                     body_pos=body_positions(character, model_states(character, pos, quat, q)))
+                     body_pos=body_pos, com_acc=com_acc)

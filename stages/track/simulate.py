@@ -40,6 +40,7 @@ from .falls import TrackedFall, fall_gains, relaxed
 from .levels import Levels, LevelState
 from .playback import Playback
 from .reference import Reference
+from .stance_legs import StanceLegs
 from .support import LegSupport
 
 __all__ = ["Push", "Assist", "Grip", "Levels", "Result", "Unstable", "Thrown", "simulate"]
@@ -98,6 +99,9 @@ class Assist:
     leg_support: float = 0.0  # fraction of body weight the stance legs carry by their own joint torques (.support)
     leg_balance: float = 0.0  # share of the assist's pull toward the reference root the stance legs give
     leg_friction: float = 0.4  # the legs' horizontal push at most this times their vertical one
+    leg_feed_forward: float = 0.0  # share of the mass times the reference centre of mass's acceleration the stance legs ask of the floor
+    sole_torque: float = 0.3  # share of the soles' tipping limits the legs' moment-cancelling torque may use (.support)
+    stance_ik: float = 0.0  # share of the change of the stance legs' setpoints that puts the pelvis on its reference (.stance_legs)
 
 
 @dataclass
@@ -193,7 +197,11 @@ class _Run:
         self.pushes = [(begin, end, character.body_id(p.body), p) for begin, end, p in _pushes_by_tick(pushes, reference.dt)]
         self.grip = FootGrip(character, reference, grip)
         self.support = LegSupport(character, weight_fraction=assist.leg_support, balance=assist.leg_balance, friction=assist.leg_friction,
-                                  kp=self.assist.kp, kd=self.assist.kd)
+                                  kp=self.assist.kp, kd=self.assist.kd, feed_forward=assist.leg_feed_forward,
+                                  sole_torque=assist.sole_torque)
+        self.stance_legs = StanceLegs(character, reference, gain=assist.stance_ik)
+        self.stance: list[int] = []
+        self.ctrl = np.zeros(len(character.kp))
         self.playback = Playback(character, reference)
         self.contacts = ContactLog(character, reference.ticks)
         self.torso = character.body_id("torso")
@@ -237,9 +245,11 @@ class _Run:
         model, data = self.model, self.data
         self.grip.set_on(model, tick)
         data.qfrc_applied[:] = 0.0
-        if self.state.level < 3 and self.support.active and tick > 0:
-            stance = self.grip.stance(tick, self.contacts.ground_contact[tick - 1])
-            self.support.apply(model, data, stance, self.grip.friction[tick], self.reference.root_pos_rows[tick], self.reference.root_vel_rows[tick], bool(self.assist.yielding_at[tick]))
+        self.stance = []
+        if self.state.level < 3 and (self.support.active or self.stance_legs.active) and tick > 0:
+            self.stance = stance = self.grip.stance(tick, self.contacts.ground_contact[tick - 1])
+            if self.support.active:
+                self.support.apply(model, data, stance, self.grip.friction[tick], self.reference, tick, bool(self.assist.yielding_at[tick]))
 
     def _push(self, tick: int) -> set[str]:
         """The pushes acting at ``tick`` on their bodies; returns the segments they hit."""
@@ -287,7 +297,13 @@ class _Run:
         """Levels 1 and 2: playback, the servos' setpoints, the assist's targets."""
         if len(self.state.following) and self.levels.playback:
             self.playback.apply(self.model, self.data, tick)
-        self.data.ctrl[SERVOS] = self.ctrl_ref[tick]
+        if self.stance_legs.active:
+            ctrl = self.ctrl
+            ctrl[:] = self.ctrl_ref[tick]
+            self.stance_legs.adjust(self.model, self.data, tick, self.stance, bool(self.assist.yielding_at[tick]), ctrl)
+            self.data.ctrl[SERVOS] = ctrl
+        else:
+            self.data.ctrl[SERVOS] = self.ctrl_ref[tick]
         self.assist.drive(self.data, tick, firm_allowed=self.state.level == 1 and not hit_now)  # never firm against a push
 
     def _fall(self, tick: int, t: float) -> None:

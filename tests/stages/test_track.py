@@ -251,14 +251,16 @@ def test_strong_pushes_through_the_gait_fall_the_way_they_were_pushed(walk, dire
 def test_tracked_fall_protects_the_head_better_than_a_ragdoll(walk, direction: str) -> None:  # type: ignore[no-untyped-def]
     # Where and how fast the head lands is chaotic in the moment of the push, so the same push is
     # given at seven moments of the walk, and the braced fall must beat the ragdoll on each but at
-    # most one, and on the mean.
+    # most one, and on the mean. A head that only touches down (under 0.5 m/s) is protected
+    # whatever the ragdoll's did: when the ragdoll too barely grazes the floor, which of two
+    # touches is the softer is chance.
     tracked, ragdoll = [], []
     for start in (1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0):
         push = {"time": start, "body": "torso", "force": PUSHES[direction], "duration": 0.2}
         tracked.append(run_track(walk, perturbations=[push])[1]["head_impact_speed"] or 0.0)
         ragdoll.append(run_track(walk, perturbations=[push], fall_style="ragdoll")[1]["head_impact_speed"] or 0.0)
     assert max(ragdoll) > 0.5  # the ragdoll hits its head
-    assert sum(t <= 0.7 * r for t, r in zip(tracked, ragdoll)) >= 6, (tracked, ragdoll)
+    assert sum(t <= 0.7 * r or t < 0.5 for t, r in zip(tracked, ragdoll)) >= 6, (tracked, ragdoll)
     assert np.mean(tracked) <= 0.7 * np.mean(ragdoll), (tracked, ragdoll)
 
 

@@ -34,19 +34,63 @@ def standing():  # type: ignore[no-untyped-def]
     return character, data
 
 
+def _still_reference(data):  # type: ignore[no-untyped-def]
+    """The reference rows the support reads, for one tick: the root where it is, at rest."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(root_pos=data.qpos[None, :3].copy(), root_vel=np.zeros((1, 3)), com_acc=np.zeros((1, 3)))
+
+
 def test_the_floor_is_asked_to_push_up_within_friction(standing) -> None:  # type: ignore[no-untyped-def]
     character, data = standing
     weight = character.total_mass_kg * 9.81
     support = LegSupport(character, weight_fraction=1.0, balance=1.0, friction=0.8, kp=1000.0, kd=0.0)
-    here = data.qpos[:3].copy()
-    np.testing.assert_allclose(support.wanted(data, here, np.zeros(3), yielding=False), [0.0, 0.0, weight], atol=1e-9)
+    here, still = data.qpos[:3].copy(), np.zeros(3)
+    np.testing.assert_allclose(support.wanted(data, here, still, still, yielding=False), [0.0, 0.0, weight], atol=1e-9)
     # A reference far ahead: the pull is cut to friction times the vertical.
-    ahead = support.wanted(data, here + np.array([5.0, 0.0, 0.0]), np.zeros(3), yielding=False)
+    ahead = support.wanted(data, here + np.array([5.0, 0.0, 0.0]), still, still, yielding=False)
     assert ahead[0] == pytest.approx(0.8 * ahead[2]) and ahead[1] == pytest.approx(0.0)
     # While a push is taken the legs do not pull the body back.
-    assert support.wanted(data, here + np.array([5.0, 0.0, 0.0]), np.zeros(3), yielding=True)[0] == 0.0
+    assert support.wanted(data, here + np.array([5.0, 0.0, 0.0]), still, still, yielding=True)[0] == 0.0
     # A reference far below: the floor cannot pull down.
-    assert support.wanted(data, here - np.array([0.0, 0.0, 5.0]), np.zeros(3), yielding=False)[2] == 0.0
+    assert support.wanted(data, here - np.array([0.0, 0.0, 5.0]), still, still, yielding=False)[2] == 0.0
+
+
+def test_the_floor_is_asked_for_what_moves_the_reference_centre_of_mass(standing) -> None:  # type: ignore[no-untyped-def]
+    character, data = standing
+    mass = character.total_mass_kg
+    support = LegSupport(character, weight_fraction=1.0, balance=0.0, friction=0.8, kp=0.0, kd=0.0, feed_forward=1.0)
+    here, still = data.qpos[:3].copy(), np.zeros(3)
+    # Braking at 2 m/s^2 while rising at 3 m/s^2: the floor pushes back and up by m a, on top of the weight.
+    wanted = support.wanted(data, here, still, np.array([-2.0, 0.0, 3.0]), yielding=False)
+    np.testing.assert_allclose(wanted, [-2.0 * mass, 0.0, mass * (9.81 + 3.0)], rtol=1e-9)
+    # In the air (the reference falls freely) nothing is asked; while a push is taken, only the weight.
+    np.testing.assert_allclose(support.wanted(data, here, still, np.array([0.0, 0.0, -9.81]), yielding=False), [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(support.wanted(data, here, still, np.array([-2.0, 0.0, 3.0]), yielding=True), [0.0, 0.0, mass * 9.81], rtol=1e-9)
+
+
+def test_a_sole_gives_a_torque_only_as_far_as_its_centre_of_pressure_stays_under_it(standing) -> None:  # type: ignore[no-untyped-def]
+    character, data = standing
+    model = character.model
+    support = LegSupport(character, weight_fraction=1.0, balance=0.0, friction=0.8, kp=0.0, kd=0.0, sole_torque=1.0)
+    foot = character.body_id("left_foot")
+    sole = int(np.flatnonzero(model.geom_bodyid == foot)[0])
+    frame, half, centre = data.geom_xmat[sole].reshape(3, 3), model.geom_size[sole], data.geom_xpos[sole]
+    ankle = frame.T @ (data.xpos[foot] - centre)  # the ankle in the sole's frame
+    up, load = frame[:, 2] * np.sign(frame[2, 2]), 400.0
+    # A torque that a centre of pressure on the sole gives (d x F up, d from the ankle): given whole.
+    for forward, across in ((0.05, 0.02), (-0.04, -0.03), (0.12, 0.0)):
+        assert -half[0] <= ankle[0] + forward <= half[0] and -half[1] <= ankle[1] + across <= half[1]
+        torque = np.cross(frame @ np.array([forward, across, 0.0]), load * up)
+        np.testing.assert_allclose(support.sole_torque_of(data, 0, torque, load), torque, atol=1e-9)
+    # One that needs the centre of pressure past the toes or the heel: it stops at the sole's edge.
+    for forward, edge in ((0.3, half[0] - ankle[0]), (-0.3, -half[0] - ankle[0])):
+        torque = np.cross(frame @ np.array([forward, 0.0, 0.0]), load * up)
+        expected = np.cross(frame @ np.array([edge, 0.0, 0.0]), load * up)
+        np.testing.assert_allclose(support.sole_torque_of(data, 0, torque, load), expected, atol=1e-9)
+    # No twist about the sole's normal, and nothing from a foot that carries nothing.
+    assert np.dot(support.sole_torque_of(data, 0, 10.0 * up, load), up) == pytest.approx(0.0, abs=1e-12)
+    assert support.sole_torque_of(data, 0, np.array([5.0, 5.0, 0.0]), 0.0) == (0.0, 0.0, 0.0)
 
 
 def test_each_stance_leg_gives_its_share_by_its_jacobian_transpose(standing) -> None:  # type: ignore[no-untyped-def]
@@ -55,7 +99,7 @@ def test_each_stance_leg_gives_its_share_by_its_jacobian_transpose(standing) -> 
     weight = character.total_mass_kg * 9.81
     support = LegSupport(character, weight_fraction=1.0, balance=0.0, friction=0.8, kp=0.0, kd=0.0)
     data.qfrc_applied[:] = 0.0
-    support.apply(model, data, [0, 1], np.ones(2), data.qpos[:3].copy(), np.zeros(3), False)
+    support.apply(model, data, [0, 1], np.ones(2), _still_reference(data), 0, False)
     torques = data.qfrc_applied.copy()
     # Only leg hinges are driven; nothing acts on the root from outside.
     legs = np.concatenate([character.dof_adr[character.dofs_of(b)] for b in (("left_upper_leg", "left_lower_leg", "left_foot"),
@@ -113,3 +157,54 @@ def test_a_run_puts_the_model_back_even_when_it_blows_up() -> None:
         simulate(character, reference, nstep=2, segments=SEGMENTS, pushes=[blow])
     for name in fields:
         np.testing.assert_array_equal(getattr(model, name), before[name], err_msg=name)
+
+
+def test_a_stance_leg_s_change_puts_the_pelvis_on_its_reference_over_the_foot_where_it_stands(standing) -> None:  # type: ignore[no-untyped-def]
+    from mocap.stages.track.stance_legs import leg_change
+    from mocap.stages.track.support import LEGS
+
+    character, data = standing
+    model = character.model
+    foot = character.body_id("left_foot")
+    leg = character.dofs_of(LEGS[0])
+    cols = np.ascontiguousarray(character.dof_adr[leg])
+    jacp = np.zeros((3, model.nv))
+    mujoco.mj_jacBody(model, data, jacp, None, foot)
+    planted = data.xpos[foot].copy()
+    # The reference's pelvis is 3 cm ahead, 1 cm to the side and 2 cm lower, turned 5 degrees
+    # about the vertical; its leg angles are the body's own.
+    ref_pos = data.xpos[1] + np.array([0.03, 0.01, -0.02])
+    ref_quat = np.zeros(4)
+    mujoco.mju_mulQuat(ref_quat, np.array([np.cos(0.04363), 0.0, 0.0, np.sin(0.04363)]), data.xquat[1])
+    ref_mat = np.zeros(9)
+    mujoco.mju_quat2Mat(ref_mat, ref_quat)
+    q_now = data.qpos[character.qpos_adr[leg]].copy()
+    change = np.zeros(len(leg))
+    leg_change(jacp, cols, data.xmat[1].copy(), data.xpos[1].copy(), ref_mat, ref_pos, planted, q_now, q_now.copy(), 0.001, change)
+
+    def foot_at(angles: np.ndarray) -> np.ndarray:  # the foot with the pelvis on its reference
+        probe = mujoco.MjData(model)
+        probe.qpos[:] = data.qpos
+        probe.qpos[:3], probe.qpos[3:7] = ref_pos, ref_quat
+        probe.qpos[character.qpos_adr[leg]] = angles
+        mujoco.mj_kinematics(model, probe)
+        return probe.xpos[foot].copy()
+
+    assert np.linalg.norm(foot_at(q_now) - planted) > 0.03  # the reference's angles would move the foot
+    assert np.linalg.norm(foot_at(q_now + change) - planted) < 0.003  # the changed ones keep it where it stands
+
+
+def test_the_feed_forward_and_the_stance_legs_take_over_from_the_root_assist_on_the_walk() -> None:
+    walk = read_bvh(WALK)[0]
+
+    def track(**settings):  # type: ignore[no-untyped-def]
+        config = build_config(TrackConfig, settings, "stages.track")
+        return TrackStage().run({"source": walk}, config, StageContext(clip="walk", input_path=WALK, warn=lambda _: None))["tracking"].data
+
+    before, now = track(leg_feed_forward=0.0, stance_ik=0.0, leg_balance=0.5), track()
+    assert before["fall"] is None and now["fall"] is None
+    # The floor gives the walk's braking and push-off, and the stance legs hold the pelvis on its
+    # reference: the assist falls by more than a third, its horizontal part most.
+    assert now["root_assist"]["mean_fraction_of_weight"] < 0.66 * before["root_assist"]["mean_fraction_of_weight"]
+    assert now["root_assist"]["horizontal_mean_fraction_of_weight"] < 0.66 * before["root_assist"]["horizontal_mean_fraction_of_weight"]
+    assert now["mpjpe_m"]["lower_body"] <= 0.012 and now["mpjpe_m"]["upper_body"] <= 0.01
