@@ -3,7 +3,7 @@
 Torso pushes of 0.2 s at seven moments of the demo walk (1.5 to 3 s, every 0.25 s) from the front,
 back, left and right, at 20, 40, 60, 80, 100 and 120 N s, with the default settings, with
 ``fall_style = "ragdoll"``, with ``root_assist = 0`` and without the stance legs' support
-(``leg_support = leg_balance = 0``). Prints, per setting, the survival rate
+(``leg_support = leg_balance = leg_feed_forward = stance_ik = 0``). Prints, per setting, the survival rate
 per impulse and direction (runs without a reported fall, of seven), and for the falls how many
 went the way they were pushed. The last line of each setting is
 ``<setting> survived_20=<n>/28 survived_40=<n>/28 fell_pushed_way_120=<n>/28``.
@@ -26,7 +26,7 @@ MOMENTS = (1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0)
 DIRECTIONS = {"from behind": ((0.0, 0.0, 1.0), "front"), "from the front": ((0.0, 0.0, -1.0), "back"),
               "from the right": ((1.0, 0.0, 0.0), "left"), "from the left": ((-1.0, 0.0, 0.0), "right")}
 SETTINGS: dict[str, dict[str, Any]] = {"default": {}, "ragdoll": {"fall_style": "ragdoll"}, "no_assist": {"root_assist": 0.0},
-                                      "no_leg_support": {"leg_support": 0.0, "leg_balance": 0.0}}
+                                      "no_leg_support": {"leg_support": 0.0, "leg_balance": 0.0, "leg_feed_forward": 0.0, "stance_ik": 0.0}}
 
 
 def _run(job: tuple[str, float, str, float]) -> tuple[str, float, str, float, str | None]:
