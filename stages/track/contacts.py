@@ -1,8 +1,10 @@
 """The feet's contacts: grip that follows the reference, the stance feet, and the ground-contact log.
 
 A foot grips while its reference foot is planted and slides while it swings (:class:`Grip`); in a
-fall both feet grip. A stance foot (for the legs' support) is a foot whose reference grips and
-which touched the ground on the tick before. Each tick's ground contacts are logged per bone:
+fall both feet grip. A stance foot (for the stance legs' setpoints) is a foot whose reference grips
+and which touched the ground on the tick before; a supporting foot (for the legs' support) is one
+that touched the ground within ``support_reach_s`` of its reference's gripping ticks: the heel
+rolling in before the reference's foot is still, and the toes pushing off after. Each tick's ground contacts are logged per bone:
 which bones touch, the deepest penetration, each bone's first touch other than the feet's, and
 the head's speed when it first lands.
 
@@ -39,6 +41,7 @@ class Grip:
     swing_friction: float = 0.2
     planted_m_s: float = 0.3
     swinging_m_s: float = 1.0
+    support_reach_s: float = 0.1
 
     def per_tick(self, foot_speed: np.ndarray) -> np.ndarray:
         """Friction ``(T, F)`` for reference foot speeds ``(T, F)`` in m/s."""
@@ -62,6 +65,7 @@ class FootGrip:
         speed[1:] = np.linalg.norm(np.diff(reference_feet, axis=0), axis=-1) / dt
         self.friction = grip.per_tick(speed)  # (T, F)
         self._rows = self.friction.tolist()  # per tick, as floats
+        self._supporting = _widened(self.friction >= grip.friction - 1e-9, int(round(grip.support_reach_s / dt))).tolist()
         self._geoms = [int(np.flatnonzero(model.geom_bodyid == f)[0]) for f in self.feet]
         self._set: list[float] | None = None  # the frictions the feet have now
         ground = model.geom("ground").id
@@ -88,10 +92,25 @@ class FootGrip:
                 stance.append(n)
         return stance
 
+    def supporting(self, tick: int, on_ground: np.ndarray) -> list[int]:
+        """The feet that carry the body at ``tick`` (0 left, 1 right): on the ground the tick
+        before (``on_ground`` ``(B,)``) and within ``support_reach_s`` of their reference's grip."""
+        row = self._supporting[tick]
+        return [n for n, foot in enumerate(self.feet) if row[n] and on_ground[foot - 1]]
+
     def grip_from(self, tick: int) -> None:
         """Both feet grip from ``tick`` on (a fall)."""
         self.friction[tick:] = self.grip.friction
         self._rows = self.friction.tolist()
+
+
+def _widened(mask: np.ndarray, ticks: int) -> np.ndarray:
+    """``mask`` ``(T, F)`` true also within ``ticks`` ticks of where it is true."""
+    out = mask.copy()
+    for shift in range(1, ticks + 1):
+        out[shift:] |= mask[:-shift]
+        out[:-shift] |= mask[shift:]
+    return out
 
 
 class ContactLog:

@@ -247,9 +247,10 @@ class _Run:
         data.qfrc_applied[:] = 0.0
         self.stance = []
         if self.state.level < 3 and (self.support.active or self.stance_legs.active) and tick > 0:
-            self.stance = stance = self.grip.stance(tick, self.contacts.ground_contact[tick - 1])
+            on_ground = self.contacts.ground_contact[tick - 1]
+            self.stance = self.grip.stance(tick, on_ground)
             if self.support.active:
-                self.support.apply(model, data, stance, self.grip.friction[tick], self.reference, tick, bool(self.assist.yielding_at[tick]))
+                self.support.apply(model, data, self.grip.supporting(tick, on_ground), self.grip.friction[tick], self.reference, tick, bool(self.assist.yielding_at[tick]))
 
     def _push(self, tick: int) -> set[str]:
         """The pushes acting at ``tick`` on their bodies; returns the segments they hit."""

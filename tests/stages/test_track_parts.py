@@ -147,6 +147,26 @@ def test_a_foot_grips_while_its_reference_is_planted_and_both_grip_in_a_fall(wal
     assert (grip.friction[swing_tick:] == 1.0).all()
 
 
+def test_a_foot_carries_the_body_from_a_little_before_its_reference_is_planted_to_a_little_after(walk) -> None:  # type: ignore[no-untyped-def]
+    character, reference = walk
+    reach = 0.1
+    grip = FootGrip(character, reference, Grip(support_reach_s=reach))
+    on_ground = np.zeros(character.model.nbody - 1, dtype=bool)
+    on_ground[[character.body_id("left_foot") - 1, character.body_id("right_foot") - 1]] = True
+    planted = np.array([0 in grip.stance(t, on_ground) for t in range(reference.ticks)])
+    carrying = np.array([0 in grip.supporting(t, on_ground) for t in range(reference.ticks)])
+    assert carrying[planted].all() and (carrying & ~planted).any()
+    # Every carrying tick is within the reach of a planted one, and the ticks just outside it are not carrying.
+    ticks = int(round(reach / reference.dt))
+    near = np.array([planted[max(0, t - ticks): t + ticks + 1].any() for t in range(reference.ticks)])
+    np.testing.assert_array_equal(carrying, near)
+    # A foot in the air carries nothing, whatever its reference does.
+    assert grip.supporting(int(np.flatnonzero(planted)[0]), np.zeros_like(on_ground)) == []
+    # No reach: the carrying feet are the stance feet.
+    strict = FootGrip(character, reference, Grip(support_reach_s=0.0))
+    assert all(strict.supporting(t, on_ground) == strict.stance(t, on_ground) for t in range(reference.ticks))
+
+
 def test_the_contact_log_records_the_bones_on_the_ground_and_their_first_touch() -> None:
     rig = load_rig()
     character = build_character(rig, timestep_s=0.005)
