@@ -85,11 +85,6 @@ class Reference:
         return list(self.root_pos.tolist())
 
     @functools.cached_property
-    def com_acc_rows(self) -> list[list[float]]:
-        """:attr:`com_acc` as Python floats, a row per tick."""
-        return list(self.com_acc.tolist())
-
-    @functools.cached_property
     def root_vel_rows(self) -> list[list[float]]:
         """:attr:`root_vel` as Python floats, a row per tick."""
         return list(self.root_vel.tolist())
