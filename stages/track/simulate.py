@@ -2,16 +2,18 @@
 
 Per control tick (``k`` physics steps of ``mj_step(..., nstep=k)``), in this order:
 
-- contacts (:mod:`.contacts`): each foot's grip for the tick; the stance legs' support
-  (:mod:`.support`) from the feet whose reference is planted and that are on the ground;
+- contacts (:mod:`.contacts`): each foot's grip for the tick; the legs' support (:mod:`.support`)
+  from the feet on the ground within 0.1 s of their reference's planted ticks, and the stance
+  feet (planted in the reference and on the ground) for the setpoints below;
 - pushes: the perturbations acting now, as forces on their bodies;
 - levels (:mod:`.levels`): level 2 takes a hit segment physically while its joint velocities
   deviate from the reference's, the torso too above a threshold; balance loss (:mod:`.balance`)
   starts level 3;
 - gains: set only when the level state changes (the level-1 upper body stiffer, a fall's softer);
 - drive: at levels 1 and 2 the upper body that follows the reference is played back
-  (:mod:`.playback`), the servos get the reference's setpoints ``ctrl = q_d + (kd / kp) qdot_d``
-  and the root assist (:mod:`.assist`) its targets; at level 3 the servos track the falling
+  (:mod:`.playback`), the servos get the reference's setpoints ``ctrl = q_d + (kd / kp) qdot_d``,
+  the stance legs' changed to hold the pelvis on its reference (:mod:`.stance_legs`), and the root
+  assist (:mod:`.assist`) its targets; at level 3 the servos track the falling
   reference (:mod:`.falls`), or, with ``fall_style = "ragdoll"``, go limp;
 - step, then the records: the state, the level, the assist's force, the ground contacts; a blow-up
   or a thrown body raises.
