@@ -4,7 +4,8 @@ For each clip: the track stage's run with its default configuration (``TrackStag
 character and reference built, the control loop with the levels, the root assist, the legs'
 support, the balance monitor and the contact bookkeeping, and the report) and a bare loop that
 replays the same ``mj_step(model, data, nstep=k)`` calls on the same model, restoring before
-each the state and inputs the stage had there, in one run. Prints both, the control loop's own
+each the state, the inputs and the model's changed fields the stage had there (only the
+``mj_step`` calls are timed), in one run. Prints both, the control loop's own
 share, the real-time factor (simulated seconds per wall second of the stage) and the overhead
 ratio (stage / bare loop); the last line is ``realtime_factor=<x> overhead_vs_mj_step=<y>`` for
 the demo walk. The real CMU walk (../shared/data/bvh/cmu_cgspeed_02_01_walk.bvh) is mapped onto
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import mujoco
+import numpy as np
 
 import mocap.stages.track.simulate as loop
 from mocap.converters.bvh import read_bvh
@@ -56,8 +58,11 @@ def run_stage(motion: Motion, steps: list[tuple[Any, ...]] | None = None) -> tup
             looped[0] += time.perf_counter() - started
 
     def recording(model: Any, data: Any, nstep: int = 1) -> None:
+        fields = [getattr(model, name).copy() for name in loop._CHANGED_FIELDS]
+        if recorded and all(np.array_equal(a, b) for a, b in zip(fields, recorded[-1][-1])):
+            fields = recorded[-1][-1]  # unchanged since the last call: the same arrays, not restored again
         recorded.append((model, nstep, data.qpos.copy(), data.qvel.copy(), data.act.copy(), data.ctrl.copy(),
-                      data.qfrc_applied.copy(), data.xfrc_applied.copy()))
+                         data.qfrc_applied.copy(), data.xfrc_applied.copy(), fields))
         step(model, data, nstep=nstep)
 
     loop.simulate = timed  # type: ignore[assignment]
@@ -83,19 +88,30 @@ def measure(path: Path, rounds: int) -> tuple[float, float, float, float]:
     for _ in range(rounds):
         stage, looped = run_stage(motion)
         stage_best, loop_best = min(stage_best, stage), min(loop_best, looped)
-        # The bare loop replays the stage's own trajectory: MuJoCo does exactly the same work;
-        # only the control logic around mj_step is missing.
+        # The bare loop replays the stage's own trajectory on the model as the stage had it at
+        # each call (the feet's grip, the servos' gains, the assist's caps change as it goes):
+        # MuJoCo does exactly the same work; only the control logic around mj_step is missing.
+        # Only the mj_step calls are timed, not the restoring.
+        saved = [getattr(model, name).copy() for name in loop._CHANGED_FIELDS]
         data = mujoco.MjData(model)
-        start = time.perf_counter()
-        for _, nstep, qpos, qvel, act, ctrl, qfrc, xfrc in steps:
+        bare, fields_now = 0.0, None
+        for _, nstep, qpos, qvel, act, ctrl, qfrc, xfrc, fields in steps:
+            if fields is not fields_now:
+                for name, value in zip(loop._CHANGED_FIELDS, fields):
+                    getattr(model, name)[:] = value
+                fields_now = fields
             data.qpos[:] = qpos
             data.qvel[:] = qvel
             data.act[:] = act
             data.ctrl[:] = ctrl
             data.qfrc_applied[:] = qfrc
             data.xfrc_applied[:] = xfrc
+            start = time.perf_counter()
             mujoco.mj_step(model, data, nstep=nstep)
-        bare_best = min(bare_best, time.perf_counter() - start)
+            bare += time.perf_counter() - start
+        for name, value in zip(loop._CHANGED_FIELDS, saved):
+            getattr(model, name)[:] = value
+        bare_best = min(bare_best, bare)
     return duration, stage_best, loop_best, bare_best
 
 
