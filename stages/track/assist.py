@@ -21,14 +21,69 @@ from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
+from numba import njit
 
-from .body import ASSIST, ASSIST_HORIZONTAL, ROOT_QUAT, ROOT_SPIN, Character, set_assist
+from .body import ASSIST_HORIZONTAL, ROOT_SPIN, Character, set_assist
 from .reference import Reference
 
 if TYPE_CHECKING:
     from .simulate import Assist, Push
 
-__all__ = ["RootAssist"]
+__all__ = ["RootAssist", "orientation_error"]
+
+
+@njit(cache=True, nogil=True)
+def orientation_error(want: np.ndarray, have: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``out`` ``(3,)``: the rotation vector (rad, in the frame of ``have``) that turns the unit
+    quaternion ``have`` into ``want`` (w, x, y, z): the axis and angle of ``conj(have) want``,
+    the angle within a half turn either way."""
+    aw, ax, ay, az = have[0], -have[1], -have[2], -have[3]
+    bw, bx, by, bz = want[0], want[1], want[2], want[3]
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    sine = math.sqrt(x * x + y * y + z * z)
+    if sine < 1e-15:
+        out[0] = out[1] = out[2] = 0.0
+        return
+    angle = 2.0 * math.atan2(sine, w)
+    if angle > math.pi:
+        angle -= 2.0 * math.pi
+    scale = angle / sine
+    out[0], out[1], out[2] = x * scale, y * scale, z * scale
+
+
+@njit(cache=True, nogil=True)
+def _drive(targets: np.ndarray, root_quat: np.ndarray, root_pos: np.ndarray, tick: int, gains: np.ndarray, firm_allowed: bool, hip: int,
+           qpos: np.ndarray, ctrl: np.ndarray, xfrc: np.ndarray, torque_nm: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The slides' targets (the last three of ``ctrl``) from ``targets`` ``(T, 3)``, and the pelvis
+    torque on body ``hip`` of ``xfrc`` ``(nbody, 6)`` toward ``root_quat`` ``(T, 4)``, its length
+    recorded in ``torque_nm`` ``(T,)``. ``gains`` ``(4,)``: the orientation stiffness (N m/rad),
+    its firm multiple, the drift (m) from ``root_pos`` ``(T, 3)`` at which it is back to the
+    base, and the torque's cap (N m)."""
+    n = ctrl.shape[0]
+    for i in range(3):
+        ctrl[n - 3 + i] = targets[tick, i]
+    err = np.empty(3)
+    orientation_error(root_quat[tick], qpos[3:7], err)
+    firm = 0.0
+    if firm_allowed:
+        firm = max(0.0, 1.0 - math.hypot(qpos[0] - root_pos[tick, 0], qpos[1] - root_pos[tick, 1]) / gains[2])
+    scale = gains[0] * (1.0 + (gains[1] - 1.0) * firm)
+    ex, ey, ez = err[0] * scale, err[1] * scale, err[2] * scale
+    w, qx, qy, qz = qpos[3], qpos[4], qpos[5], qpos[6]
+    # v + 2 w (u x v) + 2 u x (u x v), u the quaternion's vector part: the error turned into the world
+    cx, cy, cz = qy * ez - qz * ey, qz * ex - qx * ez, qx * ey - qy * ex
+    tx = ex + 2.0 * (w * cx + qy * cz - qz * cy)
+    ty = ey + 2.0 * (w * cy + qz * cx - qx * cz)
+    tz = ez + 2.0 * (w * cz + qx * cy - qy * cx)
+    norm = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if norm > gains[3]:
+        shrink = gains[3] / norm
+        tx, ty, tz, norm = tx * shrink, ty * shrink, tz * shrink, gains[3]
+    xfrc[hip, 3], xfrc[hip, 4], xfrc[hip, 5] = tx, ty, tz
+    torque_nm[tick] = norm
 
 
 class RootAssist:
@@ -61,9 +116,8 @@ class RootAssist:
                 begin, end = int(math.floor(push.start / dt + 0.5)), int(math.floor((push.start + push.duration) / dt + 0.5))
                 self.yielding_at[begin : end + after] = True
         self._yielding = False
-        self._err = np.zeros(3)
-        self._torque = np.zeros(3)
-        self.forces_n = np.zeros((ticks, 3))  # (T, 3) the slides' forces x, y, z (N), recorded per tick
+        self._gains = np.array([config.orientation_kp, config.orientation_firm, config.orientation_relax_m, config.max_torque_nm])
+        self.forces_n = np.zeros((ticks, 3))  # (T, 3) the slides' forces x, y, z (N), recorded per tick by the loop
         self.torque_nm = np.zeros(ticks)
 
     def yield_for(self, model: mujoco.MjModel, tick: int) -> None:
@@ -78,40 +132,17 @@ class RootAssist:
 
     def drive(self, data: mujoco.MjData, tick: int, *, firm_allowed: bool) -> None:
         """Set the slides' targets and the pelvis torque for ``tick`` (levels 1 and 2);
-        ``firm_allowed``: level 1 and no push acting."""
-        if not self.on:
-            return
-        reference, config = self.reference, self.config
-        data.ctrl[ASSIST] = self._ctrl[tick]
-        root_quat = data.qpos[ROOT_QUAT]
-        mujoco.mju_subQuat(self._err, reference.root_quat[tick], root_quat)
-        # Firm while the pelvis is where the reference has it; back to the base stiffness as it
-        # falls behind (a stiff hold then fights the legs that must carry it on).
-        if firm_allowed:
-            x, y = data.qpos[:2].tolist()
-            rx, ry, _ = reference.root_pos_rows[tick]
-            firm = max(0.0, 1.0 - math.hypot(x - rx, y - ry) / config.orientation_relax_m)
-        else:
-            firm = 0.0
-        self._err *= config.orientation_kp * (1.0 + (config.orientation_firm - 1.0) * firm)
-        torque = self._torque
-        mujoco.mju_rotVecQuat(torque, self._err, root_quat)
-        tx, ty, tz = torque.tolist()
-        norm = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if norm > config.max_torque_nm:
-            torque *= config.max_torque_nm / norm
-        data.xfrc_applied[self._hip, 3:] = torque
-        self.torque_nm[tick] = min(norm, config.max_torque_nm)
+        ``firm_allowed``: level 1 and no push acting. The torque is firm while the pelvis is
+        where the reference has it, and back to the base stiffness as it falls behind (a stiff
+        hold then fights the legs that must carry it on)."""
+        if self.on:
+            _drive(self._ctrl, self.reference.root_quat, self.reference.root_pos, tick, self._gains, firm_allowed, self._hip, data.qpos, data.ctrl,
+                   data.xfrc_applied, self.torque_nm)
 
     def release(self, model: mujoco.MjModel) -> None:
         """Balance is lost: the assist lets go, and the root's damping is its own again."""
         set_assist(model, 0.0, 0.0, 0.0, 0.0)
         model.dof_damping[ROOT_SPIN] = self._root_damping
-
-    def record(self, data: mujoco.MjData, tick: int) -> None:
-        """After the tick's steps: the force the servos gave (N)."""
-        if self.on:
-            self.forces_n[tick] = data.actuator_force[ASSIST]
 
     @property
     def force_n(self) -> np.ndarray:

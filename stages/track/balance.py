@@ -35,24 +35,19 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 
-from .body import ASSIST, ROOT_POS, ROOT_QUAT, ROOT_VEL, Character
+from .body import ROOT_POS, ROOT_VEL, Character
 from .reference import Reference
 
 __all__ = ["BalanceMonitor", "heading_frame", "way"]
 
 
-def _tilt(quat: np.ndarray) -> float:
-    """Angle in degrees between a body's up axis (+Z) and the world's: the zz entry of its matrix
-    (``quat`` w, x, y, z)."""
-    _, x, y, _ = quat.tolist()
-    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
-
-
-def _tilts(quats: np.ndarray) -> list[float]:
-    """:func:`_tilt` of each of ``quats`` ``(T, 4)``."""
+def _tilts(quats: np.ndarray) -> np.ndarray:
+    """Angle in degrees between each body's up axis (+Z) and the world's: the zz entry of its
+    matrix, for ``quats`` ``(T, 4)`` (w, x, y, z)."""
     zz = 1.0 - 2.0 * (quats[:, 1] ** 2 + quats[:, 2] ** 2)
-    return np.degrees(np.arccos(np.clip(zz, -1.0, 1.0))).tolist()
+    return np.degrees(np.arccos(np.clip(zz, -1.0, 1.0)))
 
 
 def heading_frame(root_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,6 +101,10 @@ class BalanceMonitor:
         for start, end in self.pushed:
             armed |= (start <= t) & (t <= end + self.after_push_s)
         self._armed = armed.tolist()  # per tick: around a perturbation
+        # _lost's limits, and with the assist saturated a while (drifting that far is lost)
+        self._limits = np.array([self.root_error_m, self.drift_error_m, self.hip_drop_ratio, self.tilt_deg, self.velocity_error_m_s])
+        self._limits_saturated = self._limits.copy()
+        self._limits_saturated[:2] = self.assist_drift_m
 
     def direction(self, data: mujoco.MjData, tick: int) -> str:
         going = (data.qpos[ROOT_POS] - self.reference.root_pos[tick]) + 0.2 * (data.qvel[ROOT_VEL] - self.reference.root_vel[tick])
@@ -127,27 +126,42 @@ class BalanceMonitor:
         return bool(np.any(com < lo) or np.any(com > hi))
 
     def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, reference: Reference, tick: int, dt: float) -> str | None:
-        x, y, z = data.qpos[ROOT_POS].tolist()
-        rx, ry, rz = reference.root_pos_rows[tick]
-        root_error = math.hypot(x - rx, y - ry)  # horizontal; MuJoCo's +Z is up
-        dropped = z < self.hip_drop_ratio * rz
-        fx, fy, fz = data.actuator_force[ASSIST].tolist()
-        lx, ly, lz = model.actuator_forcerange[ASSIST, 1].tolist()
-        saturated = (lx > 0 and abs(fx) >= 0.98 * lx) or (ly > 0 and abs(fy) >= 0.98 * ly) or (lz > 0 and abs(fz) >= 0.98 * lz)
-        self._saturated_s = self._saturated_s + dt if saturated else 0.0
-        tilt_excess = _tilt(data.qpos[ROOT_QUAT]) - self._reference_tilt[tick]
         armed = self._armed[tick]
-        if armed:
-            vx, vy, _ = data.qvel[ROOT_VEL].tolist()
-            rvx, rvy, _ = reference.root_vel_rows[tick]
-            deviating = math.hypot(vx - rvx, vy - rvy) > self.velocity_error_m_s
-        else:
-            deviating = False
-        lost = (
-            root_error > (self.root_error_m if armed else self.drift_error_m)
-            or dropped
-            or tilt_excess > self.tilt_deg
-            or deviating
-            or (armed and self._saturated_s >= self.saturation_s and (root_error > self.assist_drift_m or self._com_outside_support(data)))
-        )
+        saturated = _assist_saturated(data.actuator_force, model.actuator_forcerange)
+        self._saturated_s = self._saturated_s + dt if saturated else 0.0
+        lost = _lost(self._limits, data.qpos, data.qvel, reference.root_pos, reference.root_vel, self._reference_tilt, tick, armed)
+        if not lost and armed and self._saturated_s >= self.saturation_s:
+            lost = _lost(self._limits_saturated, data.qpos, data.qvel, reference.root_pos, reference.root_vel, self._reference_tilt, tick, armed) \
+                or self._com_outside_support(data)
         return self.direction(data, tick) if lost else None
+
+
+@njit(cache=True, nogil=True)
+def _assist_saturated(actuator_force: np.ndarray, forcerange: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """Whether one of the assist's servos (the last three actuators) is at 98 % of its cap."""
+    n = actuator_force.shape[0]
+    for i in range(n - 3, n):
+        cap = forcerange[i, 1]
+        if cap > 0.0 and abs(actuator_force[i]) >= 0.98 * cap:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _lost(limits: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, root_pos: np.ndarray, root_vel: np.ndarray, reference_tilt: np.ndarray,
+          tick: int, armed: bool) -> bool:  # pragma: no cover - compiled
+    """Whether the pelvis is lost at ``tick`` by ``limits`` ``(5,)``: its horizontal distance
+    from the reference root (m) around a push and away from one, its height as a share of the
+    reference's, its tilt beyond the reference's (degrees), and its horizontal velocity's
+    difference from the reference's (m/s, around a push only). ``root_pos`` and ``root_vel``
+    ``(T, 3)``; ``reference_tilt`` ``(T,)`` (MuJoCo's frame: +Z up)."""
+    error = math.hypot(qpos[0] - root_pos[tick, 0], qpos[1] - root_pos[tick, 1])
+    if error > (limits[0] if armed else limits[1]):
+        return True
+    if qpos[2] < limits[2] * root_pos[tick, 2]:
+        return True
+    x, y = qpos[4], qpos[5]
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+    if tilt - reference_tilt[tick] > limits[3]:
+        return True
+    return armed and math.hypot(qvel[0] - root_vel[tick, 0], qvel[1] - root_vel[tick, 1]) > limits[4]

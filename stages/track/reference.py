@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 from scipy.signal import butter, filtfilt
 
@@ -30,6 +29,7 @@ from mocap.pipeline.joints import split_angles
 from mocap.pipeline.motion import Motion
 
 from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, TO_MUJOCO_QUAT, Character
+from .kinematics import frames
 
 #: Joint speed (rad/s) above which a reference's hinge is taken to jump rather than move: faster
 #: than a boxer's elbow (about 25 rad/s) with room to spare.
@@ -123,17 +123,9 @@ def body_positions(character: Character, qpos: np.ndarray) -> np.ndarray:
 def _positions(character: Character, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The bone bodies' origins ``(T, B, 3)`` and the centre of mass ``(T, 3)`` for states ``qpos``."""
     model = character.model
-    data = mujoco.MjData(model)
-    out = np.empty((qpos.shape[0], len(character.bones), 3))
-    centres = np.empty_like(out)
-    state, bodies, body_com = data.qpos, data.xpos[1:], data.xipos[1:]  # views of the data's own arrays, taken once
-    for i, row in enumerate(qpos):
-        state[:] = row
-        mujoco.mj_kinematics(model, data)
-        out[i] = bodies
-        centres[i] = body_com
+    origins, centres = frames(model, qpos)
     mass = model.body_mass[1:]
-    return out, np.einsum("tbk,b->tk", centres, mass / float(mass.sum()))
+    return origins, np.einsum("tbk,b->tk", centres, mass / float(mass.sum()))
 
 
 def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:

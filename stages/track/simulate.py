@@ -31,6 +31,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from mocap.pipeline.errors import StageError
 
@@ -43,7 +44,7 @@ from .levels import Levels, LevelState
 from .playback import Playback
 from .reference import Reference
 from .stance_legs import StanceLegs
-from .support import LegSupport
+from .support import FootJacobians, LegSupport
 
 __all__ = ["Push", "Assist", "Grip", "Levels", "Result", "Unstable", "Thrown", "simulate"]
 
@@ -142,15 +143,26 @@ def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
     return quiet
 
 
-def _check_not_thrown(data: mujoco.MjData, t: float, highest_hip: float, fastest: float) -> None:
-    """Raise :class:`Thrown` when the pelvis is far above the reference's highest or far faster
-    than ``fastest`` (the reference's fastest, plus what the pushes add; MuJoCo's frame: +Z up)."""
-    rise = float(data.qpos[ROOT_POS][2]) - highest_hip
-    vx, vy, vz = data.qvel[ROOT_VEL].tolist()
-    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if rise > THROWN_RISE_M or speed > fastest + THROWN_EXTRA_SPEED_M_S:
-        raise Thrown(f"track: the body was thrown at {t:.2f} s (hip {max(rise, 0.0):.2f} m above the reference's highest, "
-                     f"moving at {speed:.1f} m/s)")
+@njit(cache=True, nogil=True)
+def _record(qpos: np.ndarray, qvel: np.ndarray, actuator_force: np.ndarray, tick: int, level: int, states: np.ndarray, levels: np.ndarray,
+            assist_forces: np.ndarray, highest_hip: float, fastest: float, thrown: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """After a tick's steps: its state into ``states`` ``(T, nq)``, its level into ``levels``
+    ``(T,)``, and below level 3 the assist's force (the last three actuators) into
+    ``assist_forces`` ``(T, 3)``. Returns whether the body was thrown: the pelvis more than
+    :data:`THROWN_RISE_M` above the reference's highest hip or more than
+    :data:`THROWN_EXTRA_SPEED_M_S` faster than ``fastest``; ``thrown`` ``(2,)`` gets the rise
+    and the speed (MuJoCo's frame: +Z up)."""
+    for i in range(qpos.shape[0]):
+        states[tick, i] = qpos[i]
+    levels[tick] = level
+    if level < 3:
+        n = actuator_force.shape[0]
+        for i in range(3):
+            assist_forces[tick, i] = actuator_force[n - 3 + i]
+    rise = qpos[2] - highest_hip
+    speed = math.sqrt(qvel[0] * qvel[0] + qvel[1] * qvel[1] + qvel[2] * qvel[2])
+    thrown[0], thrown[1] = rise, speed
+    return rise > THROWN_RISE_M or speed > fastest + THROWN_EXTRA_SPEED_M_S
 
 
 #: The model's fields the loop changes as it goes (gains, the assist's caps, the root's damping,
@@ -189,6 +201,7 @@ class _Run:
         self.character, self.reference = character, reference
         self.model = model = character.model
         self.data = mujoco.MjData(model)
+        self._qfrc, self._xfrc = self.data.qfrc_applied, self.data.xfrc_applied  # views, taken once (each access makes a new one)
         self.nstep, self.levels, self.balance, self.falls = nstep, levels, balance, falls
         self.fall_style, self.fall_blend_s = fall_style, fall_blend_s
         self.kp, self.kd = character.kp * kp_scale, character.kd * kd_scale
@@ -198,12 +211,12 @@ class _Run:
         self.assist = RootAssist(character, reference, assist, pushes)
         self.pushes = [(begin, end, character.body_id(p.body), p) for begin, end, p in _pushes_by_tick(pushes, reference.dt)]
         self.grip = FootGrip(character, reference, grip)
+        jacobians = FootJacobians(character)  # the feet's, shared by the support and the stance legs
         self.support = LegSupport(character, weight_fraction=assist.leg_support, balance=assist.leg_balance, friction=assist.leg_friction,
                                   kp=self.assist.kp, kd=self.assist.kd, feed_forward=assist.leg_feed_forward,
-                                  sole_torque=assist.sole_torque)
-        self.stance_legs = StanceLegs(character, reference, gain=assist.stance_ik)
+                                  sole_torque=assist.sole_torque, jacobians=jacobians)
+        self.stance_legs = StanceLegs(character, reference, gain=assist.stance_ik, jacobians=jacobians)
         self.stance: list[int] = []
-        self.ctrl = np.zeros(len(character.kp))
         self.playback = Playback(character, reference)
         self.contacts = ContactLog(character, reference.ticks)
         self.torso = character.body_id("torso")
@@ -218,6 +231,7 @@ class _Run:
         fastest = float(np.linalg.norm(reference.root_vel, axis=1).max()) if reference.ticks else 0.0
         self.fastest = fastest + sum(float(np.linalg.norm(p.force_world)) * p.duration for p in pushes) / character.total_mass_kg
         self._bad_qacc = self.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
+        self._thrown = np.zeros(2)  # the rise and speed _record measured
 
     def start(self) -> None:
         """On the reference's first frame, at rest relative to it."""
@@ -246,7 +260,7 @@ class _Run:
         """The feet's grip, and the stance legs' support."""
         model, data = self.model, self.data
         self.grip.set_on(model, tick)
-        data.qfrc_applied[:] = 0.0
+        self._qfrc.fill(0.0)
         self.stance = []
         if self.state.level < 3 and (self.support.active or self.stance_legs.active) and tick > 0:
             on_ground = self.contacts.ground_contact[tick - 1]
@@ -256,8 +270,8 @@ class _Run:
 
     def _push(self, tick: int) -> set[str]:
         """The pushes acting at ``tick`` on their bodies; returns the segments they hit."""
-        xfrc = self.data.xfrc_applied
-        xfrc[:] = 0.0
+        xfrc = self._xfrc
+        xfrc.fill(0.0)
         hit_now = set()
         for begin, end, body, push in self.pushes:
             if begin <= tick < end:
@@ -301,10 +315,7 @@ class _Run:
         if len(self.state.following) and self.levels.playback:
             self.playback.apply(self.model, self.data, tick)
         if self.stance_legs.active:
-            ctrl = self.ctrl
-            ctrl[:] = self.ctrl_ref[tick]
-            self.stance_legs.adjust(self.model, self.data, tick, self.stance, bool(self.assist.yielding_at[tick]), ctrl)
-            self.data.ctrl[SERVOS] = ctrl
+            self.stance_legs.adjust(self.model, self.data, tick, self.stance, bool(self.assist.yielding_at[tick]), self.ctrl_ref, self.data.ctrl)
         else:
             self.data.ctrl[SERVOS] = self.ctrl_ref[tick]
         self.assist.drive(self.data, tick, firm_allowed=self.state.level == 1 and not hit_now)  # never firm against a push
@@ -328,17 +339,17 @@ class _Run:
 
     def _step(self, tick: int, t: float) -> None:
         """The physics steps of the tick, and its records."""
-        model, data, result, dt = self.model, self.data, self.result, self.reference.dt
+        model, data = self.model, self.data
         mujoco.mj_step(model, data, nstep=self.nstep)
         if self._bad_qacc.number:  # MuJoCo reset the state: say so instead of tracking garbage
             raise Unstable(f"track: the simulation went unstable at t={t:.3f} s (MuJoCo: NaN or huge accelerations, DOF {int(self._bad_qacc.lastinfo)})")
-        if self.state.level < 3:
-            self.assist.record(data, tick)
-        _check_not_thrown(data, t + dt, self.highest_hip, self.fastest)
-        result.qpos[tick] = data.qpos
-        result.level_per_tick[tick] = self.state.level
+        result, thrown = self.result, self._thrown
+        if _record(data.qpos, data.qvel, data.actuator_force, tick, self.state.level, result.qpos, result.level_per_tick, self.assist.forces_n,
+                   self.highest_hip, self.fastest, thrown):
+            raise Thrown(f"track: the body was thrown at {t + self.reference.dt:.2f} s (hip {max(float(thrown[0]), 0.0):.2f} m above the "
+                         f"reference's highest, moving at {float(thrown[1]):.1f} m/s)")
         if data.ncon:
-            self.contacts.record(model, data, tick, t + dt)
+            self.contacts.record(model, data, tick, t + self.reference.dt)
 
     def finish(self) -> Result:
         result, assist, contacts = self.result, self.assist, self.contacts

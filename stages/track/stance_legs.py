@@ -28,9 +28,11 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from mocap.pipeline.rotations import to_matrix
+
 from .body import Character
 from .reference import Reference
-from .support import LEGS
+from .support import LEGS, FootJacobians
 
 __all__ = ["StanceLegs", "leg_change"]
 
@@ -68,13 +70,17 @@ def leg_change(jacp: np.ndarray, cols: np.ndarray, pelvis_mat: np.ndarray, pelvi
 @njit(cache=True, nogil=True)
 def _adjust_legs(jacp: np.ndarray, cols: np.ndarray, hinges: np.ndarray, qpos_adr: np.ndarray, feet: np.ndarray, root_mat: np.ndarray,
                  root_pos: np.ndarray, q_ref: np.ndarray, lower: np.ndarray, upper: np.ndarray, damping: float, max_change: float,
-                 xmat: np.ndarray, xpos: np.ndarray, tick: int, qpos: np.ndarray, shares: np.ndarray, ctrl: np.ndarray) -> None:  # pragma: no cover - compiled
-    """:func:`leg_change` for each leg ``k`` with ``shares[k] > 0``, that share of it taken into
-    the setpoints ``ctrl`` ``(D,)`` within ``max_change`` and the joint limits. Per leg (``(2, ...)``):
+                 xmat: np.ndarray, xpos: np.ndarray, tick: int, qpos: np.ndarray, shares: np.ndarray, ctrl_ref: np.ndarray,
+                 ctrl: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The servos' setpoints ``ctrl[:D]`` from the reference's, ``ctrl_ref`` ``(T, D)`` at
+    ``tick``, and :func:`leg_change` for each leg ``k`` with ``shares[k] > 0``, that share of it
+    taken into them within ``max_change`` and the joint limits. Per leg (``(2, ...)``):
     ``jacp`` ``(2, 3, nv)`` its foot's Jacobian, ``cols`` and ``hinges`` ``(2, L)`` its DOF
     addresses and hinge indices, ``feet`` its foot body; ``root_mat`` ``(T, 9)``, ``root_pos``
     ``(T, 3)`` and ``q_ref`` ``(T, D)`` the reference, read at ``tick``. One call for both legs:
     a compiled call's arguments cost more to pass than its arithmetic."""
+    for i in range(ctrl_ref.shape[1]):
+        ctrl[i] = ctrl_ref[tick, i]
     n = hinges.shape[1]
     q_now, q_leg, change = np.empty(n), np.empty(n), np.empty(n)
     for k in range(2):
@@ -100,6 +106,8 @@ class StanceLegs:
     ramp_s: float = 0.05
     max_change_rad: float = 0.4
     damping: float = 0.02
+    jacobians: FootJacobians | None = None  # shared with the support; None: its own
+    _jacobians: FootJacobians = field(init=False)
     _hinges: np.ndarray = field(init=False)  # (2, L) the legs' hinge indices
     _cols: np.ndarray = field(init=False)  # (2, L) their DOF addresses
     _feet: np.ndarray = field(init=False)  # (2,) the feet's bodies
@@ -115,14 +123,10 @@ class StanceLegs:
         self._feet = np.array([c.body_id("left_foot"), c.body_id("right_foot")], dtype=np.int64)
         self._weights = [0.0, 0.0]
         self._shares = np.zeros(2)
-        quats = self.reference.root_quat
-        self._root_mat = np.zeros((len(quats), 9))
-        for i, q in enumerate(quats):
-            mujoco.mju_quat2Mat(self._root_mat[i], q)
-        self._jacp = np.zeros((2, 3, c.model.nv))
+        self._root_mat = np.ascontiguousarray(to_matrix(self.reference.root_quat).reshape(-1, 9))
+        self._jacobians = self.jacobians if self.jacobians is not None else FootJacobians(c)
+        self._jacp = self._jacobians.jacp
         self._step = 1.0 / max(1.0, self.ramp_s / self.reference.dt)
-        self._jac_views = [self._jacp[0], self._jacp[1]]
-        self._foot_ids = [int(f) for f in self._feet]
         ref = self.reference
         self._constants = (self._jacp, self._cols, self._hinges, np.ascontiguousarray(c.qpos_adr, dtype=np.int64), self._feet, self._root_mat,
                            ref.root_pos, ref.q, c.lower, c.upper, float(self.damping), float(self.max_change_rad))
@@ -131,9 +135,11 @@ class StanceLegs:
     def active(self) -> bool:
         return self.gain > 0
 
-    def adjust(self, model: mujoco.MjModel, data: mujoco.MjData, tick: int, stance: list[int], yielding: bool, ctrl: np.ndarray) -> None:
-        """Change ``ctrl`` (the servos' setpoints ``(D,)``) for the legs in ``stance`` (0 left, 1 right)."""
-        weights, shares, step, gain, any_leg = self._weights, self._shares, self._step, self.gain, False
+    def adjust(self, model: mujoco.MjModel, data: mujoco.MjData, tick: int, stance: list[int], yielding: bool, ctrl_ref: np.ndarray,
+               ctrl: np.ndarray) -> None:
+        """Set the servos' setpoints ``ctrl[:D]`` (``data.ctrl``) to the reference's, ``ctrl_ref``
+        ``(T, D)`` at ``tick``, changed for the legs in ``stance`` (0 left, 1 right)."""
+        weights, shares, step, gain, jacobians = self._weights, self._shares, self._step, self.gain, self._jacobians
         for n in (0, 1):
             w = weights[n]
             if yielding or n not in stance:
@@ -143,7 +149,5 @@ class StanceLegs:
             weights[n] = w
             shares[n] = gain * w
             if w > 0.0:
-                mujoco.mj_jacBody(model, data, self._jac_views[n], None, self._foot_ids[n])
-                any_leg = True
-        if any_leg:
-            _adjust_legs(*self._constants, data.xmat, data.xpos, tick, data.qpos, shares, ctrl)
+                jacobians.fill(model, data, n, tick)
+        _adjust_legs(*self._constants, data.xmat, data.xpos, tick, data.qpos, shares, ctrl_ref, ctrl)

@@ -39,9 +39,31 @@ from .body import Character
 from .reference import Reference
 from .soles import sole_frames, sole_torque, support_torques, wanted_force
 
-__all__ = ["LegSupport"]
+__all__ = ["FootJacobians", "LegSupport"]
 
 LEGS = (("left_upper_leg", "left_lower_leg", "left_foot"), ("right_upper_leg", "right_lower_leg", "right_foot"))
+
+
+class FootJacobians:
+    """The feet's Jacobians at their bodies' origins (MuJoCo's ``mj_jacBody``), worked out at
+    most once per control tick for each foot and shared by the parts that need them (the
+    support, the stance legs' setpoints): between the two, the state changes (the playback) but
+    not the kinematics the Jacobians are taken from. Shapes: ``jacp``, ``jacr`` ``(2, 3, nv)``,
+    left foot then right."""
+
+    def __init__(self, character: Character) -> None:
+        nv = character.model.nv
+        self.jacp, self.jacr = np.zeros((2, 3, nv)), np.zeros((2, 3, nv))
+        self._views = [(self.jacp[n], self.jacr[n]) for n in (0, 1)]
+        self._feet = [character.body_id("left_foot"), character.body_id("right_foot")]
+        self._tick = [-1, -1]
+
+    def fill(self, model: mujoco.MjModel, data: mujoco.MjData, foot: int, tick: int) -> None:
+        """Foot ``foot``'s (0 left, 1 right) at control tick ``tick``, unless already worked out then."""
+        if self._tick[foot] != tick:
+            jacp, jacr = self._views[foot]
+            mujoco.mj_jacBody(model, data, jacp, jacr, self._feet[foot])
+            self._tick[foot] = tick
 
 
 @dataclass
@@ -59,6 +81,8 @@ class LegSupport:
     kd: float
     feed_forward: float = 0.0
     sole_torque: float = 0.0
+    jacobians: FootJacobians | None = None  # shared with the stance legs' setpoints; None: its own
+    _jacobians: FootJacobians = field(init=False)
     _cols: np.ndarray = field(init=False)  # (2, L) the legs' DOF addresses
     _feet: np.ndarray = field(init=False)  # (2,) the feet's bodies
     _soles: np.ndarray = field(init=False)  # (2,) the feet's box geoms
@@ -76,11 +100,10 @@ class LegSupport:
         self._feet = np.array([c.body_id("left_foot"), c.body_id("right_foot")], dtype=np.int64)
         self._soles = np.array([int(np.flatnonzero(model.geom_bodyid == foot)[0]) for foot in self._feet], dtype=np.int64)
         self._frames = sole_frames(model, self._soles.tolist())
-        self._jacp, self._jacr = np.zeros((2, 3, model.nv)), np.zeros((2, 3, model.nv))
+        self._jacobians = self.jacobians if self.jacobians is not None else FootJacobians(c)
+        self._jacp, self._jacr = self._jacobians.jacp, self._jacobians.jacr
         self._stance, self._friction = np.zeros(2, dtype=np.bool_), np.zeros(2)
         self._torque = np.zeros(3)
-        self._jacp_views, self._jacr_views = [self._jacp[0], self._jacp[1]], [self._jacr[0], self._jacr[1]]
-        self._foot_ids = [int(f) for f in self._feet]
         normal, plane, reach = self._frames
         mass = c.total_mass_kg
         self._gains = np.array([self.weight_fraction * mass * 9.81, self.feed_forward * mass, self.balance * self.kp, self.balance * self.kd,
@@ -118,12 +141,12 @@ class LegSupport:
         ``tick`` of ``reference``."""
         if not stance:
             return
-        standing, friction = self._stance, self._friction
+        standing, friction, jacobians = self._stance, self._friction, self._jacobians
         for n in (0, 1):
             on = n in stance
             standing[n] = on
             friction[n] = foot_friction[n]
             if on:
-                mujoco.mj_jacBody(model, data, self._jacp_views[n], self._jacr_views[n], self._foot_ids[n])
+                jacobians.fill(model, data, n, tick)
         support_torques(*self._constants, reference.root_pos, reference.root_vel, reference.com_acc, tick, bool(yielding), standing, friction,
                         data.qpos, data.qvel, data.xpos, data.subtree_com, data.geom_xmat, data.qfrc_applied)

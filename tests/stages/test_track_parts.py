@@ -1,4 +1,5 @@
-"""The track loop's parts one by one: levels, falls, playback, the feet's grip and the contact log."""
+"""The track loop's parts one by one: levels, falls, playback, the feet's grip, the contact log, the
+compiled kinematics and the assist's orientation error."""
 
 from __future__ import annotations
 
@@ -10,10 +11,13 @@ import pytest
 
 from mocap.converters.bvh import read_bvh
 from mocap.pipeline.conventions import SEGMENTS
+from mocap.pipeline.errors import StageError
 from mocap.pipeline.rig import load_rig
+from mocap.stages.track.assist import orientation_error
 from mocap.stages.track.body import TO_MUJOCO, build_character
 from mocap.stages.track.contacts import ContactLog, FootGrip, Grip
 from mocap.stages.track.falls import TrackedFall, fall_gains, relaxed
+from mocap.stages.track.kinematics import frames
 from mocap.stages.track.levels import Levels, LevelState
 from mocap.stages.track.playback import Playback
 from mocap.stages.track.reference import build_reference
@@ -209,3 +213,45 @@ def test_each_character_has_a_model_of_its_own() -> None:
         first.kp[0] = 0.0
     # Another step is another model.
     assert build_character(rig, timestep_s=0.0025).model.opt.timestep == 0.0025
+
+
+@pytest.mark.parametrize("rig", ["paper18", "anthro18"])
+def test_the_compiled_kinematics_agree_with_mujocos(rig: str) -> None:
+    """Over random states (the root anywhere, every hinge over two turns' range), the bodies'
+    origins and centres of mass are MuJoCo's own (``mj_kinematics``), to rounding."""
+    model = build_character(load_rig(rig), timestep_s=0.005).model
+    rng = np.random.default_rng(3)
+    qpos = np.zeros((40, model.nq))
+    qpos[:, :3] = rng.normal(size=(40, 3))
+    turn = rng.normal(size=(40, 4))
+    qpos[:, 3:7] = turn / np.linalg.norm(turn, axis=1, keepdims=True)
+    qpos[:, 7:] = rng.uniform(-2.0, 2.0, size=(40, model.nq - 7))
+    origins, centres = frames(model, qpos)
+    data = mujoco.MjData(model)
+    for state, origin, centre in zip(qpos, origins, centres):
+        data.qpos[:] = state
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(origin, data.xpos[1:], atol=1e-12)
+        np.testing.assert_allclose(centre, data.xipos[1:], atol=1e-12)
+
+
+def test_the_compiled_kinematics_refuse_a_joint_away_from_its_bodys_origin() -> None:
+    """The walk assumes every joint at its body's origin: a model with one elsewhere is refused,
+    not walked wrongly."""
+    model = build_character(load_rig(), timestep_s=0.005).model
+    model.jnt_pos[10] = (0.0, 0.0, 0.01)
+    with pytest.raises(StageError, match="joints at their origins"):
+        frames(model, np.zeros((2, model.nq)))
+
+
+def test_the_orientation_error_is_mujocos_quaternion_difference() -> None:
+    """The assist's compiled orientation error is MuJoCo's ``mju_subQuat`` (the rotation vector
+    from one orientation to another), also past a half turn."""
+    rng = np.random.default_rng(5)
+    got, want = np.zeros(3), np.zeros(3)
+    for _ in range(200):
+        a, b = rng.normal(size=4), rng.normal(size=4)
+        a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+        orientation_error(a, b, got)
+        mujoco.mju_subQuat(want, a, b)
+        np.testing.assert_allclose(got, want, atol=1e-12)
