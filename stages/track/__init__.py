@@ -108,6 +108,10 @@ class TrackConfig:
         stance_ik: the share of the change of the stance legs' setpoints that puts the pelvis on its
             reference over the feet where they stand (``.stance_legs``); 0 tracks the reference's
             leg angles as they are.
+        fit_soles: turn each foot's box sole, for the run, to lie flat where the reference's
+            planted foot stands (``.sole_fit``): a capture's foot bone is rarely along its sole,
+            and the simulated foot, flat on the floor, otherwise stood lower than the
+            reference's, its pelvis sagging onto the root assist.
         swing_friction: friction of a foot whose reference is swinging (the planted foot's is 1):
             a swinging foot that scuffs the ground slides on instead of tripping the body. 1 makes
             every foot grip alike.
@@ -136,6 +140,7 @@ class TrackConfig:
     leg_balance: float = 1.0
     leg_feed_forward: float = 1.0
     stance_ik: float = 0.7
+    fit_soles: bool = True
     fall_style: Literal["tracked", "ragdoll"] = "tracked"
     fall_blend: float = 0.3
     falls: str = ""
@@ -312,6 +317,7 @@ class TrackStage(Stage[TrackConfig]):
                     falls={d: _fall_reference(d, falls[f"stages.track.falls.{d}"], character, config.control_rate) for d in FALL_DIRECTIONS},
                     fall_style=config.fall_style,
                     fall_blend_s=config.fall_blend,
+                    fit_soles=config.fit_soles,
                     progress=context.progress,
                 )
                 break
@@ -393,6 +399,7 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
         "hip_height_ratio_min": round(float(np.min(sim[:, 0, 2] / np.maximum(ref[:, 0, 2], 1e-6))), 4),
         "body_weight_n": round(weight, 3),
         "root_assist": _assist_report(result, weight),
+        "soles": result.soles,
     }
 
 

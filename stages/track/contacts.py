@@ -71,6 +71,11 @@ class FootGrip:
         ground = model.geom("ground").id
         model.geom_friction[ground, 0] = min(float(model.geom_friction[ground, 0]), grip.swing_friction)
 
+    @property
+    def planted(self) -> np.ndarray:
+        """``(T, F)`` the ticks each foot's reference is planted (it has the full grip)."""
+        return np.asarray(self.friction >= self.grip.friction - 1e-9)
+
     def set_on(self, model: mujoco.MjModel, tick: int) -> None:
         """Give each foot its friction for ``tick`` (the model is written only where it changes)."""
         row = self._rows[tick]

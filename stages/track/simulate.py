@@ -35,6 +35,7 @@ from numba import njit
 
 from mocap.pipeline.errors import StageError
 
+from . import sole_fit
 from .assist import RootAssist
 from .balance import heading_frame
 from .body import ROOT_POS, ROOT_QUAT, ROOT_VEL, SERVOS, Character, set_gains
@@ -125,6 +126,7 @@ class Result:
     assist_vertical_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) its vertical part (up positive)
     assist_horizontal_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its horizontal part
     assist_torque_nm: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its orientation torque
+    soles: dict[str, dict[str, object]] = field(default_factory=dict)  # foot -> how its box was fitted (.sole_fit)
 
 
 def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
@@ -167,7 +169,7 @@ def _record(qpos: np.ndarray, qvel: np.ndarray, actuator_force: np.ndarray, tick
 
 #: The model's fields the loop changes as it goes (gains, the assist's caps, the root's damping,
 #: the feet's grip); they are put back however the loop ends.
-_CHANGED_FIELDS = ("actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "dof_damping", "geom_friction")
+_CHANGED_FIELDS = ("actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "dof_damping", "geom_friction", "geom_pos")
 
 
 def _restoring_the_model(func: Callable[..., Result]) -> Callable[..., Result]:
@@ -197,7 +199,8 @@ class _Run:
 
     def __init__(self, character: Character, reference: Reference, *, nstep: int, segments: dict[str, tuple[str, ...]],
                  pushes: Sequence[Push], assist: Assist, levels: Levels, grip: Grip, kp_scale: float, kd_scale: float,
-                 balance: Callable[..., str | None] | None, falls: dict[str, np.ndarray] | None, fall_style: str, fall_blend_s: float) -> None:
+                 balance: Callable[..., str | None] | None, falls: dict[str, np.ndarray] | None, fall_style: str, fall_blend_s: float,
+                 soles: bool) -> None:
         self.character, self.reference = character, reference
         self.model = model = character.model
         self.data = mujoco.MjData(model)
@@ -211,6 +214,9 @@ class _Run:
         self.assist = RootAssist(character, reference, assist, pushes)
         self.pushes = [(begin, end, character.body_id(p.body), p) for begin, end, p in _pushes_by_tick(pushes, reference.dt)]
         self.grip = FootGrip(character, reference, grip)
+        self.soles = sole_fit.fit_soles(character, reference, self.grip.planted) if soles else None
+        if self.soles is not None:
+            self.soles.apply(character)  # before the parts that read the soles' geometry
         jacobians = FootJacobians(character)  # the feet's, shared by the support and the stance legs
         self.support = LegSupport(character, weight_fraction=assist.leg_support, balance=assist.leg_balance, friction=assist.leg_friction,
                                   kp=self.assist.kp, kd=self.assist.kd, feed_forward=assist.leg_feed_forward,
@@ -226,6 +232,7 @@ class _Run:
         self.result = Result(qpos=np.zeros((reference.ticks, model.nq)))
         self.result.level_per_tick = np.ones(reference.ticks, dtype=int)
         self.result.ground_contact = self.contacts.ground_contact
+        self.result.soles = self.soles.report() if self.soles is not None else {}
         self.highest_hip = float(reference.root_pos[:, 2].max())
         # The pushes' own impulses may speed the body up that much more (a user's blow is not a throw).
         fastest = float(np.linalg.norm(reference.root_vel, axis=1).max()) if reference.ticks else 0.0
@@ -234,14 +241,21 @@ class _Run:
         self._thrown = np.zeros(2)  # the rise and speed _record measured
 
     def start(self) -> None:
-        """On the reference's first frame, at rest relative to it."""
-        c, r, data = self.character, self.reference, self.data
+        """On the reference's first frame, at rest relative to it, and lifted out of the floor if
+        a body starts in it (the fitted soles of a foot not at its planted tilt, a reference
+        whose first pose dips a toe): the contact would throw it up at the first step."""
+        c, r, model, data = self.character, self.reference, self.model, self.data
         data.qpos[ROOT_POS] = r.root_pos[0]
         data.qpos[ROOT_QUAT] = r.root_quat[0]
         data.qpos[c.qpos_adr] = r.q[0]
         data.qvel[ROOT_VEL] = r.root_vel[0]
         data.qvel[c.dof_adr] = r.qdot[0]
-        mujoco.mj_forward(self.model, data)
+        mujoco.mj_forward(model, data)
+        ground = model.geom("ground").id
+        depth = max((-float(data.contact.dist[i]) for i in range(data.ncon) if ground in data.contact.geom[i]), default=0.0)
+        if depth > 0.0:
+            data.qpos[2] += depth
+            mujoco.mj_forward(model, data)
 
     def tick(self, tick: int) -> None:
         t = tick * self.reference.dt
@@ -379,11 +393,14 @@ def simulate(
     falls: dict[str, np.ndarray] | None = None,
     fall_style: str = "tracked",
     fall_blend_s: float = 0.3,
+    fit_soles: bool = False,
     progress: Callable[[int, int], None] = lambda done, total: None,
 ) -> Result:
-    """Run the loop over the whole reference and record it."""
+    """Run the loop over the whole reference and record it; ``fit_soles``: the feet's boxes laid
+    flat where the reference's feet stand (:mod:`.sole_fit`) for the run."""
     run = _Run(character, reference, nstep=nstep, segments=segments, pushes=pushes, assist=assist, levels=levels, grip=grip,
-               kp_scale=kp_scale, kd_scale=kd_scale, balance=balance, falls=falls, fall_style=fall_style, fall_blend_s=fall_blend_s)
+               kp_scale=kp_scale, kd_scale=kd_scale, balance=balance, falls=falls, fall_style=fall_style, fall_blend_s=fall_blend_s,
+               soles=fit_soles)
     run.start()
     ticks = reference.ticks
     for tick in range(ticks):

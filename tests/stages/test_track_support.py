@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -145,16 +147,22 @@ def test_a_run_puts_the_model_back_even_when_it_blows_up() -> None:
     walk = read_bvh(WALK)[0]
     character = build_character(load_rig(), timestep_s=0.005)
     model = character.model
-    fields = ("actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "dof_damping", "geom_friction")
+    fields = ("actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "dof_damping", "geom_friction", "geom_pos")
     before = {name: getattr(model, name).copy() for name in fields}
     reference = build_reference(walk, character, 100.0)
-    simulate(character, reference, nstep=2, segments=SEGMENTS)
+    # The left foot rolled 6 degrees throughout: its sole is fitted for the run, and put back.
+    roll = character.dofs_of(("left_foot",))[1]
+    q = reference.q.copy()
+    q[:, roll] += 0.1
+    reference = dataclasses.replace(reference, q=q)
+    result = simulate(character, reference, nstep=2, segments=SEGMENTS, fit_soles=True)
+    assert result.soles["left_foot"]["lowered_mm"] > 3.0 and result.soles["right_foot"]["lowered_mm"] == 0.0
     for name in fields:
         np.testing.assert_array_equal(getattr(model, name), before[name], err_msg=name)
     # A blow that throws the body ends the run with an error, and the model is still as it was.
     blow = Push(start=1.0, duration=0.02, body="torso", force_world=np.array([0.0, 0.0, 3.0e5]), segment="torso")
     with pytest.raises(Unstable):
-        simulate(character, reference, nstep=2, segments=SEGMENTS, pushes=[blow])
+        simulate(character, reference, nstep=2, segments=SEGMENTS, pushes=[blow], fit_soles=True)
     for name in fields:
         np.testing.assert_array_equal(getattr(model, name), before[name], err_msg=name)
 
@@ -208,3 +216,52 @@ def test_the_feed_forward_and_the_stance_legs_take_over_from_the_root_assist_on_
     assert now["root_assist"]["mean_fraction_of_weight"] < 0.66 * before["root_assist"]["mean_fraction_of_weight"]
     assert now["root_assist"]["horizontal_mean_fraction_of_weight"] < 0.66 * before["root_assist"]["horizontal_mean_fraction_of_weight"]
     assert now["mpjpe_m"]["lower_body"] <= 0.012 and now["mpjpe_m"]["upper_body"] <= 0.01
+
+
+def _box_corners(model, data, geom):  # type: ignore[no-untyped-def]
+    """The world positions ``(8, 3)`` of a box geom's corners."""
+    half = model.geom_size[geom]
+    corners = np.array([[sx * half[0], sy * half[1], sz * half[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    return data.geom_xpos[geom] + corners @ data.geom_xmat[geom].reshape(3, 3).T
+
+
+def test_a_tilted_planted_foot_gets_a_sole_under_its_ankle_as_the_reference_stands() -> None:
+    """A reference standing on a foot rolled and another pitched (each on a corner or an edge of
+    its box): in that pose each fitted box's centre is as far ahead of the ankle as the rig's, and
+    as high as a box lying flat on the reference's lowest corner would have it."""
+    from types import SimpleNamespace
+
+    from mocap.stages.track.sole_fit import fit_soles
+
+    rig = load_rig()
+    character = build_character(rig, timestep_s=0.005)
+    model = character.model
+    saved = model.geom_pos.copy()
+    ticks = 40
+    q = np.zeros((ticks, len(character.kp)))
+    _, left_roll = character.dofs_of(("left_foot",))
+    right_pitch, _ = character.dofs_of(("right_foot",))
+    q[:, left_roll], q[:, right_pitch] = 0.1, -0.07
+    root_pos = np.tile(TO_MUJOCO @ np.array(rig.bones[0].offset_m), (ticks, 1))
+    root_quat = np.tile([1.0, 0.0, 0.0, 0.0], (ticks, 1))
+    reference = SimpleNamespace(dt=0.01, q=q, root_pos=root_pos, root_quat=root_quat)
+    data = mujoco.MjData(model)
+    data.qpos[:3], data.qpos[3:7], data.qpos[character.qpos_adr] = root_pos[0], root_quat[0], q[0]
+    mujoco.mj_kinematics(model, data)
+    feet = [character.body_id("left_foot"), character.body_id("right_foot")]
+    boxes = [int(np.flatnonzero(model.geom_bodyid == foot)[0]) for foot in feet]
+    lowest = [float(_box_corners(model, data, box)[:, 2].min()) for box in boxes]
+    tilts = [float(np.degrees(np.arccos(data.geom_xmat[box].reshape(3, 3)[2, 2]))) for box in boxes]  # the box's up axis from the world's
+    ahead = [float(np.hypot(*model.geom_pos[box][:2])) for box in boxes]  # the rig's box centre ahead of the ankle (its frame: +Z up)
+    try:
+        fit = fit_soles(character, reference, np.ones((ticks, 2), dtype=bool))
+        np.testing.assert_allclose(fit.tilts_deg, tilts, atol=1e-6)
+        assert min(tilts) > 3.0 and min(fit.lifts_m) > 0.002  # both stood on a corner or an edge, their ankles raised
+        fit.apply(character)
+        mujoco.mj_kinematics(model, data)
+        for foot, box, low, forward in zip(feet, boxes, lowest, ahead):
+            centre = data.geom_xpos[box]
+            np.testing.assert_allclose(centre[2], low + model.geom_size[box].min(), atol=1e-9)
+            np.testing.assert_allclose(np.hypot(*(centre - data.xpos[foot])[:2]), forward, atol=1e-9)
+    finally:
+        model.geom_pos[:] = saved
