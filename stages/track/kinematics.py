@@ -9,8 +9,8 @@ and every other joint is a hinge. Per body, in MuJoCo's order: the position is t
 plus the parent's rotation of the body's offset; the rotation is the parent's turned by each of
 the body's joints in turn (slides move the position along their axis).
 
-Frames: MuJoCo's (+Z up). Shapes: states ``(T, nq)``; positions ``(T, B, 3)`` over the bone
-bodies (the world body left out).
+Frames: MuJoCo's (+Z up). Shapes: states ``(T, nq)``; positions ``(T, B, 3)`` and orientations
+``(T, B, 4)`` over the bone bodies (the world body left out).
 """
 
 from __future__ import annotations
@@ -28,9 +28,10 @@ __all__ = ["frames"]
 
 @njit(cache=True, nogil=True)
 def _walk(parent: np.ndarray, offset: np.ndarray, com_offset: np.ndarray, first_joint: np.ndarray, joint_count: np.ndarray, joint_type: np.ndarray,
-          axis: np.ndarray, address: np.ndarray, qpos: np.ndarray, origins: np.ndarray, centres: np.ndarray) -> None:  # pragma: no cover - compiled
+          axis: np.ndarray, address: np.ndarray, qpos: np.ndarray, origins: np.ndarray, centres: np.ndarray,
+          rotations: np.ndarray) -> None:  # pragma: no cover - compiled
     """``origins`` and ``centres`` ``(T, B, 3)``: each bone body's origin and centre of mass for
-    each state of ``qpos`` ``(T, nq)``. Per body ``b`` (1..B, in tree order): ``parent``,
+    each state of ``qpos`` ``(T, nq)``, and ``rotations`` ``(T, B, 4)`` its orientation (w, x, y, z). Per body ``b`` (1..B, in tree order): ``parent``,
     ``offset`` and ``com_offset`` ``(nbody, 3)`` in the parent's and its own frame, its joints
     ``first_joint[b]`` onward (``joint_count[b]`` of them; types MuJoCo's: 2 slide, 1 ball,
     3 hinge), with ``axis`` ``(njnt, 3)`` and qpos ``address`` ``(njnt,)``."""
@@ -72,6 +73,7 @@ def _walk(parent: np.ndarray, offset: np.ndarray, com_offset: np.ndarray, first_
             quat[b, 0], quat[b, 1], quat[b, 2], quat[b, 3] = w, x, y, z
             pos[b, 0], pos[b, 1], pos[b, 2] = px, py, pz
             origins[t, b - 1, 0], origins[t, b - 1, 1], origins[t, b - 1, 2] = px, py, pz
+            rotations[t, b - 1, 0], rotations[t, b - 1, 1], rotations[t, b - 1, 2], rotations[t, b - 1, 3] = w, x, y, z
             ox, oy, oz = com_offset[b, 0], com_offset[b, 1], com_offset[b, 2]
             cx, cy, cz = y * oz - z * oy, z * ox - x * oz, x * oy - y * ox
             centres[t, b - 1, 0] = px + ox + 2.0 * (w * cx + y * cz - z * cy)
@@ -79,8 +81,9 @@ def _walk(parent: np.ndarray, offset: np.ndarray, com_offset: np.ndarray, first_
             centres[t, b - 1, 2] = pz + oz + 2.0 * (w * cz + x * cy - y * cx)
 
 
-def frames(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The bone bodies' origins and centres of mass ``(T, B, 3)`` for states ``qpos`` ``(T, nq)``."""
+def frames(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The bone bodies' origins and centres of mass ``(T, B, 3)`` and orientations ``(T, B, 4)``
+    (w, x, y, z) for states ``qpos`` ``(T, nq)``."""
     types = model.jnt_type
     if (np.any(np.abs(model.body_quat[1:] - (1.0, 0.0, 0.0, 0.0)) > 0.0) or np.any(model.jnt_pos != 0.0)
             or np.any(types == int(mujoco.mjtJoint.mjJNT_FREE)) or np.any(model.qpos0[model.jnt_qposadr[types == int(mujoco.mjtJoint.mjJNT_HINGE)]] != 0.0)
@@ -89,6 +92,8 @@ def frames(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndar
     nbody = model.nbody
     origins = np.empty((qpos.shape[0], nbody - 1, 3))
     centres = np.empty_like(origins)
+    rotations = np.empty((qpos.shape[0], nbody - 1, 4))
     _walk(model.body_parentid.astype(np.int64), model.body_pos, model.body_ipos, model.body_jntadr.astype(np.int64), model.body_jntnum.astype(np.int64),
-          types.astype(np.int64), model.jnt_axis, model.jnt_qposadr.astype(np.int64), np.ascontiguousarray(qpos, dtype=np.float64), origins, centres)
-    return origins, centres
+          types.astype(np.int64), model.jnt_axis, model.jnt_qposadr.astype(np.int64), np.ascontiguousarray(qpos, dtype=np.float64), origins, centres,
+          rotations)
+    return origins, centres, rotations

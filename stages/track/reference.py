@@ -60,6 +60,7 @@ class Reference:
         body_pos: ``(T, B, 3)`` world positions of the bone bodies' origins on the reference.
         com_acc: ``(T, 3)`` the acceleration of the reference's centre of mass (m/s^2), from
             second differences low-passed like the velocities.
+        body_quat: ``(T, B, 4)`` world orientations of the bone bodies on the reference (w, x, y, z).
     """
 
     dt: float
@@ -73,6 +74,7 @@ class Reference:
     jumps: np.ndarray
     body_pos: np.ndarray
     com_acc: np.ndarray
+    body_quat: np.ndarray
 
     @property
     def ticks(self) -> int:
@@ -120,12 +122,13 @@ def body_positions(character: Character, qpos: np.ndarray) -> np.ndarray:
     return _positions(character, qpos)[0]
 
 
-def _positions(character: Character, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The bone bodies' origins ``(T, B, 3)`` and the centre of mass ``(T, 3)`` for states ``qpos``."""
+def _positions(character: Character, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The bone bodies' origins ``(T, B, 3)``, the centre of mass ``(T, 3)`` and the bodies'
+    orientations ``(T, B, 4)`` for states ``qpos``."""
     model = character.model
-    origins, centres = frames(model, qpos)
+    origins, centres, rotations = frames(model, qpos)
     mass = model.body_mass[1:]
-    return origins, np.einsum("tbk,b->tk", centres, mass / float(mass.sum()))
+    return origins, np.einsum("tbk,b->tk", centres, mass / float(mass.sum())), rotations
 
 
 def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:
@@ -182,11 +185,11 @@ def build_reference(motion: Motion, character: Character, control_rate_hz: float
     if ticks > 1:
         qdot[0], vel[0] = qdot[1], vel[1]
     qdot = np.clip(low_passed(qdot, control_rate_hz), -MAX_JOINT_SPEED_RAD_S, MAX_JOINT_SPEED_RAD_S)
-    body_pos, com = _positions(character, model_states(character, pos, quat, q))
+    body_pos, com, body_quat = _positions(character, model_states(character, pos, quat, q))
     com_acc = np.zeros_like(com)
     if ticks > 2:  # the centre of mass's acceleration, low-passed as the velocities are
         com_acc[1:-1] = (com[2:] - 2 * com[1:-1] + com[:-2]) / (dt * dt)
         com_acc = low_passed(com_acc, control_rate_hz)
     vel = low_passed(vel, control_rate_hz)
     return Reference(dt=dt, q=q, qdot=qdot, qddot=qddot, root_pos=pos, root_quat=quat, root_vel=vel, clamped=clamped, jumps=jumps,
-                     body_pos=body_pos, com_acc=com_acc)
+                     body_pos=body_pos, body_quat=body_quat, com_acc=com_acc)

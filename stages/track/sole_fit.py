@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 
 from .body import Character
-from .reference import Reference, model_states
+from .reference import Reference
 
 __all__ = ["SoleFit", "fit_soles"]
 
@@ -87,12 +87,10 @@ def _corners(model: mujoco.MjModel, box: int) -> np.ndarray:
 
 
 def fit_soles(character: Character, reference: Reference, planted: np.ndarray, *, min_planted_s: float = 0.2, min_tilt_deg: float = 0.5,
-              max_tilt_deg: float = 20.0, max_lift_m: float = 0.03, samples: int = 200) -> SoleFit:
+              max_tilt_deg: float = 20.0, max_lift_m: float = 0.03) -> SoleFit:
     """How far to lower each foot's box for ``reference``; ``planted`` ``(T, 2)``: the ticks each
-    foot's reference is planted (left, right). At most ``samples`` planted ticks per foot are
-    looked at, evenly spread."""
+    foot's reference is planted (left, right)."""
     model = character.model
-    data = mujoco.MjData(model)
     moves: list[np.ndarray] = []
     lifts: list[float] = []
     tilts: list[float | None] = []
@@ -103,15 +101,10 @@ def fit_soles(character: Character, reference: Reference, planted: np.ndarray, *
             lifts.append(0.0)
             tilts.append(None)
             continue
-        ticks = ticks[np.linspace(0, len(ticks) - 1, min(samples, len(ticks))).astype(int)]
-        states = model_states(character, reference.root_pos[ticks], reference.root_quat[ticks], reference.q[ticks])
         foot = character.body_id(name)
-        ups = np.empty((len(ticks), 3))
-        for i, state in enumerate(states):
-            data.qpos[:] = state
-            mujoco.mj_kinematics(model, data)
-            ups[i] = data.xmat[foot].reshape(3, 3).T @ (0.0, 0.0, 1.0)  # the world's up in the foot's frame
-        up = np.median(ups, axis=0)
+        w, x, y, z = (reference.body_quat[ticks, foot - 1, i] for i in range(4))
+        # the world's up in the foot's frame: the third row of the foot's rotation matrix
+        up = np.median(np.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), axis=1), axis=0)
         up /= np.linalg.norm(up)
         box = _box(model, foot)
         sole_up = _sole_up(model, box)

@@ -218,7 +218,7 @@ def test_each_character_has_a_model_of_its_own() -> None:
 @pytest.mark.parametrize("rig", ["paper18", "anthro18"])
 def test_the_compiled_kinematics_agree_with_mujocos(rig: str) -> None:
     """Over random states (the root anywhere, every hinge over two turns' range), the bodies'
-    origins and centres of mass are MuJoCo's own (``mj_kinematics``), to rounding."""
+    origins, centres of mass and orientations are MuJoCo's own (``mj_kinematics``), to rounding."""
     model = build_character(load_rig(rig), timestep_s=0.005).model
     rng = np.random.default_rng(3)
     qpos = np.zeros((40, model.nq))
@@ -226,13 +226,14 @@ def test_the_compiled_kinematics_agree_with_mujocos(rig: str) -> None:
     turn = rng.normal(size=(40, 4))
     qpos[:, 3:7] = turn / np.linalg.norm(turn, axis=1, keepdims=True)
     qpos[:, 7:] = rng.uniform(-2.0, 2.0, size=(40, model.nq - 7))
-    origins, centres = frames(model, qpos)
+    origins, centres, rotations = frames(model, qpos)
     data = mujoco.MjData(model)
-    for state, origin, centre in zip(qpos, origins, centres):
+    for state, origin, centre, rotation in zip(qpos, origins, centres, rotations):
         data.qpos[:] = state
         mujoco.mj_kinematics(model, data)
         np.testing.assert_allclose(origin, data.xpos[1:], atol=1e-12)
         np.testing.assert_allclose(centre, data.xipos[1:], atol=1e-12)
+        np.testing.assert_allclose(np.abs(np.einsum('bk,bk->b', rotation, data.xquat[1:])), 1.0, atol=1e-12)  # the same rotation, either sign
 
 
 def test_the_compiled_kinematics_refuse_a_joint_away_from_its_bodys_origin() -> None:

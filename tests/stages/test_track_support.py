@@ -141,7 +141,8 @@ def test_the_legs_carry_what_the_root_assist_carried_on_the_walk() -> None:
 
 def test_a_run_puts_the_model_back_even_when_it_blows_up() -> None:
     from mocap.pipeline.conventions import SEGMENTS
-    from mocap.stages.track.reference import build_reference
+    from mocap.stages.track.kinematics import frames
+    from mocap.stages.track.reference import build_reference, model_states
     from mocap.stages.track.simulate import Push, Unstable, simulate
 
     walk = read_bvh(WALK)[0]
@@ -154,7 +155,8 @@ def test_a_run_puts_the_model_back_even_when_it_blows_up() -> None:
     roll = character.dofs_of(("left_foot",))[1]
     q = reference.q.copy()
     q[:, roll] += 0.1
-    reference = dataclasses.replace(reference, q=q)
+    body_quat = frames(model, model_states(character, reference.root_pos, reference.root_quat, q))[2]
+    reference = dataclasses.replace(reference, q=q, body_quat=body_quat)
     result = simulate(character, reference, nstep=2, segments=SEGMENTS, fit_soles=True)
     assert result.soles["left_foot"]["lowered_mm"] > 3.0 and result.soles["right_foot"]["lowered_mm"] == 0.0
     for name in fields:
@@ -231,6 +233,8 @@ def test_a_tilted_planted_foot_gets_a_sole_under_its_ankle_as_the_reference_stan
     as high as a box lying flat on the reference's lowest corner would have it."""
     from types import SimpleNamespace
 
+    from mocap.stages.track.kinematics import frames
+    from mocap.stages.track.reference import model_states
     from mocap.stages.track.sole_fit import fit_soles
 
     rig = load_rig()
@@ -244,7 +248,8 @@ def test_a_tilted_planted_foot_gets_a_sole_under_its_ankle_as_the_reference_stan
     q[:, left_roll], q[:, right_pitch] = 0.1, -0.07
     root_pos = np.tile(TO_MUJOCO @ np.array(rig.bones[0].offset_m), (ticks, 1))
     root_quat = np.tile([1.0, 0.0, 0.0, 0.0], (ticks, 1))
-    reference = SimpleNamespace(dt=0.01, q=q, root_pos=root_pos, root_quat=root_quat)
+    _, _, body_quat = frames(model, model_states(character, root_pos, root_quat, q))
+    reference = SimpleNamespace(dt=0.01, q=q, root_pos=root_pos, root_quat=root_quat, body_quat=body_quat)
     data = mujoco.MjData(model)
     data.qpos[:3], data.qpos[3:7], data.qpos[character.qpos_adr] = root_pos[0], root_quat[0], q[0]
     mujoco.mj_kinematics(model, data)
