@@ -88,7 +88,7 @@ def _corners(model: mujoco.MjModel, box: int) -> np.ndarray:
 
 def fit_soles(character: Character, reference: Reference, planted: np.ndarray, *, min_planted_s: float = 0.2, min_tilt_deg: float = 0.5,
               max_tilt_deg: float = 20.0, max_lift_m: float = 0.03) -> SoleFit:
-    """How far to lower each foot's box for ``reference``; ``planted`` ``(T, 2)``: the ticks each
+    """Where to move each foot's box for ``reference``; ``planted`` ``(T, 2)``: the ticks each
     foot's reference is planted (left, right)."""
     model = character.model
     moves: list[np.ndarray] = []
