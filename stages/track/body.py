@@ -95,6 +95,10 @@ class Character:
             raise ConfigError(f"Invalid bone name {bone!r}. Valid names: {list(self.bones)}")
         return self.bones.index(bone) + 1
 
+    def geom_of(self, bone: str) -> int:
+        """The id of ``bone``'s collision geom (its first; a foot's is its box sole)."""
+        return int(np.flatnonzero(self.model.geom_bodyid == self.body_id(bone))[0])
+
     def dofs_of(self, bones: tuple[str, ...] | list[str]) -> np.ndarray:
         """Indices of the hinge DOFs of ``bones``."""
         wanted = {self.bones.index(b) for b in bones}

@@ -66,7 +66,7 @@ class FootGrip:
         self.friction = grip.per_tick(speed)  # (T, F)
         self._rows = self.friction.tolist()  # per tick, as floats
         self._supporting = _widened(self.friction >= grip.friction - 1e-9, int(round(grip.support_reach_s / dt))).tolist()
-        self._geoms = [int(np.flatnonzero(model.geom_bodyid == f)[0]) for f in self.feet]
+        self._geoms = [character.geom_of(name) for name in FEET]
         self._set: list[float] | None = None  # the frictions the feet have now
         ground = model.geom("ground").id
         model.geom_friction[ground, 0] = min(float(model.geom_friction[ground, 0]), grip.swing_friction)

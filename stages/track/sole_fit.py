@@ -35,11 +35,10 @@ import mujoco
 import numpy as np
 
 from .body import Character
+from .contacts import FEET
 from .reference import Reference
 
 __all__ = ["SoleFit", "fit_soles"]
-
-FEET = ("left_foot", "right_foot")
 
 
 @dataclass(frozen=True)
@@ -61,11 +60,7 @@ class SoleFit:
         """Move the feet's boxes of ``character.model``."""
         model = character.model
         for name, move in zip(FEET, self.moves_m):
-            model.geom_pos[_box(model, character.body_id(name))] += move
-
-
-def _box(model: mujoco.MjModel, body: int) -> int:
-    return int(np.flatnonzero(model.geom_bodyid == body)[0])
+            model.geom_pos[character.geom_of(name)] += move
 
 
 def _sole_up(model: mujoco.MjModel, box: int) -> np.ndarray:
@@ -106,7 +101,7 @@ def fit_soles(character: Character, reference: Reference, planted: np.ndarray, *
         # the world's up in the foot's frame: the third row of the foot's rotation matrix
         up = np.median(np.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), axis=1), axis=0)
         up /= np.linalg.norm(up)
-        box = _box(model, foot)
+        box = character.geom_of(name)
         sole_up = _sole_up(model, box)
         tilt = math.degrees(math.acos(float(np.clip(sole_up @ up, -1.0, 1.0))))
         tilts.append(tilt)

@@ -70,8 +70,8 @@ class FootJacobians:
 class LegSupport:
     """Applies the stance legs' support torques to ``data.qfrc_applied`` once per control tick.
 
-    The wanted force's arithmetic is on Python floats (a handful of numbers, for which NumPy's
-    per-call cost is larger than the work); the feet's wrenches are compiled (:mod:`.soles`)."""
+    The wanted force and the feet's wrenches are compiled (:mod:`.soles`): one call a tick after
+    the feet's Jacobians, whose arguments cost more to pass than its arithmetic."""
 
     character: Character
     weight_fraction: float
@@ -98,7 +98,7 @@ class LegSupport:
         model = c.model
         self._cols = np.array([c.dof_adr[c.dofs_of(bones)] for bones in LEGS], dtype=np.int64)
         self._feet = np.array([c.body_id("left_foot"), c.body_id("right_foot")], dtype=np.int64)
-        self._soles = np.array([int(np.flatnonzero(model.geom_bodyid == foot)[0]) for foot in self._feet], dtype=np.int64)
+        self._soles = np.array([c.geom_of(name) for name in ("left_foot", "right_foot")], dtype=np.int64)
         self._frames = sole_frames(model, self._soles.tolist())
         self._jacobians = self.jacobians if self.jacobians is not None else FootJacobians(c)
         self._jacp, self._jacr = self._jacobians.jacp, self._jacobians.jacr
