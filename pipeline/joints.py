@@ -12,9 +12,12 @@ Shapes: ``F`` frames, ``B`` bones, ``D`` DOFs; ``dof_bone`` ``(D,)`` gives each 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import rotations as rot
+from .kernels import compose_clip_kernel, split_clip_kernel
 from .rotations import FloatArray, IntArray
 
 __all__ = ["split_angles", "compose_angles"]
@@ -40,7 +43,11 @@ def split_angles(
     """
     frames = local_quat_wxyz.shape[0]
     out = np.zeros((frames, len(dof_bone)))
-    by_order: dict[str, list[tuple[IntArray, tuple[float, ...], int]]] = {}  # ball and universal joints, free of limits
+    if limits is None:  # compiled over the whole clip
+        bones, first, count, letters, signs, axes = _joint_tables(dof_bone, dof_axes)
+        split_clip_kernel(np.ascontiguousarray(local_quat_wxyz, dtype=np.float64), bones, first, count, letters, signs,
+                          np.ascontiguousarray(axes[:, 0]), out)
+        return out
     for bone in np.unique(dof_bone):
         dofs = np.flatnonzero(dof_bone == bone)
         q = local_quat_wxyz[:, bone]
@@ -49,21 +56,45 @@ def split_angles(
             twist = 2.0 * rot.atan2(q[:, 1:] @ axis, q[:, 0])
             out[:, dofs[0]] = np.angle(np.exp(1j * twist))
             continue
-        letters, signs = zip(*(_letter(dof_axes[d]) for d in dofs))
-        order = "".join(letters) + "".join(c for c in _LETTERS if c not in letters)
-        if limits is None:
-            by_order.setdefault(order, []).append((dofs, signs, int(bone)))
-            continue
-        angles = _nearest_solution(rot.to_euler(q[None], order)[0], signs, limits[0][dofs], limits[1][dofs])
+        letters_of, signs_of = zip(*(_letter(dof_axes[d]) for d in dofs))
+        order = "".join(letters_of) + "".join(c for c in _LETTERS if c not in letters_of)
+        angles = _nearest_solution(rot.to_euler(q[None], order)[0], signs_of, limits[0][dofs], limits[1][dofs])
         for i, d in enumerate(dofs):
-            out[:, d] = signs[i] * angles[:, i]
-    # The bones that share an Euler order in one call: the same arithmetic element by element.
-    for order, joints in by_order.items():
-        angles = rot.to_euler(local_quat_wxyz[:, [bone for _, _, bone in joints]], order)  # (F, J, 3)
-        for j, (dofs, signs, _) in enumerate(joints):
-            for i, d in enumerate(dofs):
-                out[:, d] = signs[i] * angles[:, j, i]
+            out[:, d] = signs_of[i] * angles[:, i]
     return out
+
+
+def _joint_tables(dof_bone: IntArray, dof_axes: FloatArray) -> tuple[IntArray, IntArray, IntArray, IntArray, FloatArray, FloatArray]:
+    """Per bone with DOFs, for the compiled kernels: the bone, its first DOF, its DOF count
+    ``(J,)``, its Euler order's axes (0 X, 1 Y, 2 Z) and their signs ``(J, 3)`` (a universal
+    joint's third axis the one it lacks), and its DOF axes ``(J, 3, 3)`` (unused rows 0); read
+    only, and worked out once per rig."""
+    bone_of = np.ascontiguousarray(dof_bone, dtype=np.int64)
+    axes_of = np.ascontiguousarray(dof_axes, dtype=np.float64)
+    return _tables(bone_of.tobytes(), axes_of.tobytes())
+
+
+@functools.lru_cache(maxsize=16)
+def _tables(dof_bone_bytes: bytes, dof_axes_bytes: bytes) -> tuple[IntArray, IntArray, IntArray, IntArray, FloatArray, FloatArray]:
+    dof_bone = np.frombuffer(dof_bone_bytes, dtype=np.int64)
+    dof_axes = np.frombuffer(dof_axes_bytes, dtype=np.float64).reshape(-1, 3)
+    bones = np.unique(dof_bone).astype(np.int64)
+    first = np.array([int(np.flatnonzero(dof_bone == b)[0]) for b in bones], dtype=np.int64)
+    count = np.array([int(np.sum(dof_bone == b)) for b in bones], dtype=np.int64)
+    letters = np.zeros((len(bones), 3), dtype=np.int64)
+    signs = np.ones((len(bones), 3))
+    axes = np.zeros((len(bones), 3, 3))
+    for j, (start, n) in enumerate(zip(first, count)):
+        for i in range(n):
+            axis = np.asarray(dof_axes[start + i], dtype=np.float64)
+            k = int(np.argmax(np.abs(axis)))
+            letters[j, i], signs[j, i], axes[j, i] = k, 1.0 if axis[k] >= 0.0 else -1.0, axis
+        if n == 2:
+            letters[j, 2] = next(c for c in range(3) if c not in letters[j, :2])
+    tables = (bones, first, count, letters, signs, axes)
+    for table in tables:
+        table.setflags(write=False)
+    return tables
 
 
 def _wrap(angles: FloatArray) -> FloatArray:
@@ -92,13 +123,7 @@ def _nearest_solution(angles: FloatArray, signs: tuple[float, ...], lower: Float
 def compose_angles(angles: FloatArray, dof_bone: IntArray, dof_axes: FloatArray, num_bones: int) -> FloatArray:
     """Local rotations ``(F, B, 4)`` from DOF angles ``(F, D)``; bones without DOFs stay identity."""
     local = rot.identity((angles.shape[0], num_bones))
-    hinges = rot.from_axis_angle(np.asarray(dof_axes)[None], angles)  # (F, D, 4)
-    # Each bone's k-th DOF (outermost first) in one product over the bones that have one.
-    position = np.zeros(len(dof_bone), dtype=np.int64)
-    for d in range(1, len(dof_bone)):
-        position[d] = position[d - 1] + 1 if dof_bone[d] == dof_bone[d - 1] else 0
-    for k in range(int(position.max(initial=-1)) + 1):
-        dofs = np.flatnonzero(position == k)
-        bones = np.asarray(dof_bone)[dofs]
-        local[:, bones] = rot.multiply(local[:, bones], hinges[:, dofs])
+    if len(dof_bone):
+        bones, first, count, _, _, axes = _joint_tables(dof_bone, dof_axes)
+        compose_clip_kernel(np.ascontiguousarray(angles, dtype=np.float64), bones, first, count, axes, local)
     return local

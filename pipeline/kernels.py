@@ -26,7 +26,7 @@ __all__ = [
     "dot", "cross", "add", "sub", "scale", "norm", "unit", "angle",
     "qmul", "qconj", "qrot", "qnormalize", "q_from_axis_angle", "q_to_m", "m_to_q",
     "mv", "mtv", "mm", "mtm", "axes_frame",
-    "euler_split", "joint_spec", "bone_angles", "bone_compose", "forward_kinematics_kernel", "end_sites_kernel", "world_points_kernel",
+    "euler_split", "joint_spec", "bone_angles", "bone_compose", "split_clip_kernel", "compose_clip_kernel", "forward_kinematics_kernel", "end_sites_kernel", "world_points_kernel",
     "horizontal_speed_kernel", "planted_kernel", "percentile_kernel",
 ]
 
@@ -318,6 +318,65 @@ def bone_compose(angles, b, axes, count):  # type: ignore[no-untyped-def]
     for n in range(count[b]):
         q = qmul(q, q_from_axis_angle((axes[b, n, 0], axes[b, n, 1], axes[b, n, 2]), angles[n]))
     return q
+
+
+@njit(**_JIT)
+def _unwrapped(raw, column, frames):  # type: ignore[no-untyped-def]
+    """``raw[:frames, column]`` made continuous in place, as ``np.unwrap`` does: a step of more
+    than half a turn is taken the short way round."""
+    correction = 0.0
+    previous = raw[0, column]
+    for f in range(1, frames):
+        value = raw[f, column]
+        step = value - previous
+        previous = value
+        if abs(step) >= math.pi:
+            short = (step + math.pi) % (2.0 * math.pi) - math.pi
+            if short == -math.pi and step > 0.0:
+                short = math.pi
+            correction += short - step
+        raw[f, column] = value + correction
+
+
+@njit(**_JIT)
+def split_clip_kernel(local, bones, first, count, letters, signs, hinge, out):  # type: ignore[no-untyped-def]
+    """joints.split_angles without limits, over a whole clip: ``out`` ``(F, D)`` from local
+    rotations ``local`` ``(F, B, 4)``. Per jointed bone ``j``: ``bones[j]`` the bone,
+    ``first[j]`` its first DOF, ``count[j]`` its DOFs (1 to 3), ``letters`` and ``signs``
+    ``(J, 3)`` its Euler order and axes' signs, ``hinge`` ``(J, 3)`` a hinge's signed axis. A
+    hinge's angle is its twist in (-pi, pi]; a ball's or universal joint's Euler angles are
+    unwrapped over the frames."""
+    frames = local.shape[0]
+    raw = np.empty((frames, 3))
+    for j in range(bones.shape[0]):
+        b, d, n = bones[j], first[j], count[j]
+        if n == 1:
+            for f in range(frames):
+                twist = 2.0 * math.atan2(local[f, b, 1] * hinge[j, 0] + local[f, b, 2] * hinge[j, 1] + local[f, b, 3] * hinge[j, 2], local[f, b, 0])
+                out[f, d] = _wrap(twist)
+            continue
+        for f in range(frames):
+            raw[f, 0], raw[f, 1], raw[f, 2] = euler_split((local[f, b, 0], local[f, b, 1], local[f, b, 2], local[f, b, 3]),
+                                                          letters[j, 0], letters[j, 1], letters[j, 2])
+        for i in range(n):
+            if frames > 1:
+                _unwrapped(raw, i, frames)
+            for f in range(frames):
+                out[f, d + i] = signs[j, i] * raw[f, i]
+
+
+@njit(**_JIT)
+def compose_clip_kernel(angles, bones, first, count, axes, out):  # type: ignore[no-untyped-def]
+    """joints.compose_angles over a whole clip: ``out[:, bones[j]]`` ``(F, 4)`` from DOF angles
+    ``angles`` ``(F, D)``, bone ``j``'s ``count[j]`` DOFs from ``first[j]`` about its axes
+    ``axes[j]`` ``(3, 3)``, outermost first (the other bones' rows are left as they are)."""
+    for f in range(angles.shape[0]):
+        for j in range(bones.shape[0]):
+            q = (1.0, 0.0, 0.0, 0.0)
+            for n in range(count[j]):
+                q = qmul(q, q_from_axis_angle((axes[j, n, 0], axes[j, n, 1], axes[j, n, 2]), angles[f, first[j] + n]))
+            b = bones[j]
+            out[f, b, 0], out[f, b, 1], out[f, b, 2], out[f, b, 3] = q
 
 
 # ---------------------------------------------------------------------------- forward kinematics

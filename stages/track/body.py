@@ -27,7 +27,7 @@ import numpy as np
 from mocap.pipeline.errors import ConfigError
 from mocap.pipeline.rig import Bone, Rig
 
-__all__ = ["as_index", "TO_MUJOCO", "TO_MUJOCO_QUAT", "ROOT_POS", "ROOT_QUAT", "ROOT_VEL", "ROOT_SPIN", "SERVOS", "ASSIST", "ASSIST_HORIZONTAL", "ASSIST_VERTICAL",
+__all__ = ["as_index", "TO_MUJOCO", "TO_MUJOCO_QUAT", "rotations_to_mujoco", "rotations_from_mujoco", "ROOT_POS", "ROOT_QUAT", "ROOT_VEL", "ROOT_SPIN", "SERVOS", "ASSIST", "ASSIST_HORIZONTAL", "ASSIST_VERTICAL",
            "Character", "build_character", "set_gains", "set_assist"]
 
 # Named index sets of the root, whose qpos is laid out as a free joint's (three world slides, then
@@ -44,6 +44,24 @@ ASSIST_VERTICAL = -1  #: actuators: the z slide's servo
 #: Rotation from mocap's frame (+Y up, facing +Z) to MuJoCo's (+Z up, facing +X).
 TO_MUJOCO = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 TO_MUJOCO_QUAT = np.array([0.5, 0.5, 0.5, 0.5])  # 120 degrees about (1, 1, 1): x -> y, y -> z, z -> x
+
+
+def rotations_to_mujoco(q: np.ndarray) -> np.ndarray:
+    """Rotations ``(..., 4)`` (w x y z) in mocap's frame as rotations in MuJoCo's:
+    ``TO_MUJOCO_QUAT * q * conj(TO_MUJOCO_QUAT)``, which turns the vector part by
+    :data:`TO_MUJOCO` (a permutation of the axes, so exact) and keeps the scalar part."""
+    out = np.empty(np.shape(q))
+    out[..., 0] = q[..., 0]
+    out[..., 1:] = q[..., 1:] @ TO_MUJOCO.T
+    return out
+
+
+def rotations_from_mujoco(q: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`rotations_to_mujoco`: ``(..., 4)`` back in mocap's frame."""
+    out = np.empty(np.shape(q))
+    out[..., 0] = q[..., 0]
+    out[..., 1:] = q[..., 1:] @ TO_MUJOCO
+    return out
 
 _ARMATURE_MIN = 0.002  # kg m^2
 _MAX_TIMESTEP = 0.005  # s: the largest physics step the servos are sized for

@@ -10,7 +10,7 @@ from mocap.pipeline import rotations as rot
 from mocap.pipeline.joints import compose_angles
 from mocap.pipeline.motion import Motion
 
-from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, TO_MUJOCO_QUAT, Character
+from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, Character, rotations_from_mujoco
 from .reference import Reference, body_positions, model_states
 
 __all__ = ["to_motion", "body_positions", "reference_qpos"]
@@ -42,8 +42,7 @@ def to_motion(character: Character, qpos: np.ndarray, tick_dt: float, template: 
     a, b = local[lo], local[hi]
     b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
     blended = rot.normalize(a * (1 - u[..., None]) + b * u[..., None])
-    inverse = rot.conjugate(TO_MUJOCO_QUAT)
-    ours = rot.multiply(rot.multiply(inverse, blended), TO_MUJOCO_QUAT)
+    ours = rotations_from_mujoco(blended)
     root = (qpos[lo, ROOT_POS] * (1 - u) + qpos[hi, ROOT_POS] * u) @ TO_MUJOCO  # back to mocap's frame
     return Motion(
         name=template.name,

@@ -28,7 +28,7 @@ from mocap.pipeline.errors import StageError
 from mocap.pipeline.joints import split_angles
 from mocap.pipeline.motion import Motion
 
-from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, TO_MUJOCO_QUAT, Character
+from .body import ROOT_POS, ROOT_QUAT, TO_MUJOCO, Character, rotations_to_mujoco
 from .kinematics import frames
 
 #: Joint speed (rad/s) above which a reference's hinge is taken to jump rather than move: faster
@@ -139,8 +139,7 @@ def joint_angles(character: Character, local_quat_mj: np.ndarray) -> np.ndarray:
 def frame_targets(motion: Motion, character: Character) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``motion``'s frames in the model's terms, not resampled nor clamped: hinge angles
     ``(F, D)``, root positions ``(F, 3)`` and root orientations ``(F, 4)`` (MuJoCo frame)."""
-    inverse = rot.conjugate(TO_MUJOCO_QUAT)
-    local = rot.multiply(rot.multiply(TO_MUJOCO_QUAT, motion.local_rotations_quat_wxyz), inverse)
+    local = rotations_to_mujoco(motion.local_rotations_quat_wxyz)
     return joint_angles(character, local), motion.root_translation_m @ TO_MUJOCO.T, local[:, 0]
 
 
@@ -184,12 +183,14 @@ def build_reference(motion: Motion, character: Character, control_rate_hz: float
     vel[1:] = (pos[1:] - pos[:-1]) / dt
     if ticks > 1:
         qdot[0], vel[0] = qdot[1], vel[1]
-    qdot = np.clip(low_passed(qdot, control_rate_hz), -MAX_JOINT_SPEED_RAD_S, MAX_JOINT_SPEED_RAD_S)
     body_pos, com, body_quat = _positions(character, model_states(character, pos, quat, q))
     com_acc = np.zeros_like(com)
     if ticks > 2:  # the centre of mass's acceleration, low-passed as the velocities are
         com_acc[1:-1] = (com[2:] - 2 * com[1:-1] + com[:-2]) / (dt * dt)
-        com_acc = low_passed(com_acc, control_rate_hz)
-    vel = low_passed(vel, control_rate_hz)
+    # One filter over the columns of all three: each column is filtered on its own either way.
+    filtered = low_passed(np.concatenate([qdot, vel, com_acc], axis=1), control_rate_hz)
+    joints = q.shape[1]
+    qdot = np.clip(filtered[:, :joints], -MAX_JOINT_SPEED_RAD_S, MAX_JOINT_SPEED_RAD_S)
+    vel, com_acc = np.ascontiguousarray(filtered[:, joints:joints + 3]), np.ascontiguousarray(filtered[:, joints + 3:])
     return Reference(dt=dt, q=q, qdot=qdot, qddot=qddot, root_pos=pos, root_quat=quat, root_vel=vel, clamped=clamped, jumps=jumps,
                      body_pos=body_pos, body_quat=body_quat, com_acc=com_acc)

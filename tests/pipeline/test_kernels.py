@@ -107,3 +107,28 @@ def test_percentile_and_planted_match_numpy(n: int) -> None:
     want = (speed < PLANTED_SPEED_M_S) & (ankle[:, 1] < np.percentile(ankle[:, 1], 5.0) + PLANTED_HEIGHT_M)
     np.testing.assert_array_equal(planted(ankle, 0.01), want)
     assert 0 < want.sum() < n or n < 20  # the case tells planted from unplanted frames
+
+
+def test_whole_clip_angles_match_numpy_euler_angles_and_compose_back() -> None:
+    """split_angles without limits (compiled over the clip) against NumPy's Euler decomposition
+    unwrapped over the frames, and compose_angles against quaternion products of the hinges."""
+    frames = 200
+    walk = np.cumsum(RNG.normal(scale=0.3, size=(frames, 3, 4)), axis=0)  # a rotation per bone that turns on and on
+    local = rot.normalize(np.concatenate([rot.identity((frames, 1)), walk], axis=1))
+    dof_bone = np.array([1, 1, 1, 2, 2, 3])
+    dof_axes = np.array([[0, 1, 0], [0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, 0, -1]], dtype=np.float64)
+    angles = split_angles(local, dof_bone, dof_axes)
+    euler = np.unwrap(rot.to_euler(local[:, 1], "YZX"), axis=0)
+    np.testing.assert_allclose(angles[:, :3], euler * [1, -1, 1], atol=1e-9)
+    assert np.max(np.abs(np.diff(angles[:, :3], axis=0))) < np.pi  # continuous: turns past a half never wrap back
+    np.testing.assert_allclose(angles[:, 3:5], np.unwrap(rot.to_euler(local[:, 2], "XYZ"), axis=0)[:, :2] * [-1, 1], atol=1e-9)
+    twist = 2.0 * np.arctan2(-local[:, 3, 3], local[:, 3, 0])
+    np.testing.assert_allclose(angles[:, 5], np.angle(np.exp(1j * twist)), atol=1e-12)
+    assert np.all(np.abs(angles[:, 5]) <= np.pi)
+    back = compose_angles(angles, dof_bone, dof_axes, 4)
+    np.testing.assert_allclose(back[:, 0], rot.identity((frames,)), atol=0)
+    same = np.abs(np.sum(back[:, 1] * local[:, 1], axis=-1))  # a ball joint's three angles give its rotation back
+    np.testing.assert_allclose(same, 1.0, atol=1e-12)
+    hinges = [rot.from_axis_angle(dof_axes[d], angles[:, d]) for d in range(6)]
+    np.testing.assert_allclose(back[:, 2], rot.multiply(hinges[3], hinges[4]), atol=1e-12)
+    np.testing.assert_allclose(back[:, 3], hinges[5], atol=1e-12)
