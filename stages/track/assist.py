@@ -10,7 +10,11 @@ reference and never against a push. The horizontal pull lets go while a push on 
 and for ``yield_s`` after it. At level 3 the whole assist lets go.
 
 Everything the assist gives is recorded per control tick, for the report: the force, its
-vertical and horizontal parts (N) and the torque (N m). Frames: MuJoCo's (+Z up).
+vertical and horizontal parts (N) and the torque (N m). The force is the one the body gets
+(:func:`given_force`): MuJoCo integrates the servos implicitly, so what a physics step applies is
+the servos' force at the state the step ends in, not the force at its start that MuJoCo reports
+(``actuator_force``); the recorded force is the mean over the tick's physics steps. Frames:
+MuJoCo's (+Z up).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from .reference import Reference
 if TYPE_CHECKING:
     from .simulate import Assist, Push
 
-__all__ = ["RootAssist", "orientation_error"]
+__all__ = ["RootAssist", "given_force", "orientation_error"]
 
 
 @njit(cache=True, nogil=True)
@@ -84,6 +88,25 @@ def _drive(targets: np.ndarray, root_quat: np.ndarray, root_pos: np.ndarray, tic
         tx, ty, tz, norm = tx * shrink, ty * shrink, tz * shrink, gains[3]
     xfrc[hip, 3], xfrc[hip, 4], xfrc[hip, 5] = tx, ty, tz
     torque_nm[tick] = norm
+
+
+@njit(cache=True, nogil=True)
+def given_force(gainprm: np.ndarray, biasprm: np.ndarray, forcerange: np.ndarray, ctrl: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+                total: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Add to ``total`` ``(3,)`` the force (N, x y z) the assist's servos (the last three
+    actuators, on the root's slides ``qpos[0:3]``) gave over the physics step that ended in this
+    state: MuJoCo's position-servo force ``gain ctrl + bias0 + bias1 q + bias2 qdot``, capped at
+    the actuator's ``forcerange``, evaluated at the step's end. With the servos' stiffness and
+    damping integrated implicitly, that is what the step applied (a capped servo, whose force
+    does not depend on the state, gives its cap either way). On a real walk the force at the
+    step's start (MuJoCo's ``actuator_force``) overstates what the body gets: on the CMU 02_01
+    walk a mean forward pull of 0.116 of the body weight against 0.028 by this measure, which is
+    the one the contacts' forces and the body's momentum balance with."""
+    n = ctrl.shape[0]
+    for i in range(3):
+        a = n - 3 + i
+        force = gainprm[a, 0] * ctrl[a] + biasprm[a, 0] + biasprm[a, 1] * qpos[i] + biasprm[a, 2] * qvel[i]
+        total[i] += min(forcerange[a, 1], max(forcerange[a, 0], force))
 
 
 class RootAssist:

@@ -36,7 +36,7 @@ from numba import njit
 from mocap.pipeline.errors import StageError
 
 from . import sole_fit
-from .assist import RootAssist
+from .assist import RootAssist, given_force
 from .balance import heading_frame
 from .body import ROOT_POS, ROOT_QUAT, ROOT_VEL, SERVOS, Character, set_gains
 from .contacts import ContactLog, FootGrip, Grip
@@ -123,6 +123,7 @@ class Result:
     peak_deviation: dict[str, float] = field(default_factory=dict)  # segment -> largest v_d (rad/s)
     ground_contact: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))  # (T, B) bone on the ground
     assist_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the root assist's force
+    assist_xyz_n: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (T, 3) the force itself (MuJoCo's frame)
     assist_vertical_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) its vertical part (up positive)
     assist_horizontal_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its horizontal part
     assist_torque_nm: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its orientation torque
@@ -146,21 +147,22 @@ def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
 
 
 @njit(cache=True, nogil=True)
-def _record(qpos: np.ndarray, qvel: np.ndarray, actuator_force: np.ndarray, tick: int, level: int, states: np.ndarray, levels: np.ndarray,
+def _record(qpos: np.ndarray, qvel: np.ndarray, given: np.ndarray, steps: int, tick: int, level: int, states: np.ndarray, levels: np.ndarray,
             assist_forces: np.ndarray, highest_hip: float, fastest: float, thrown: np.ndarray) -> bool:  # pragma: no cover - compiled
     """After a tick's steps: its state into ``states`` ``(T, nq)``, its level into ``levels``
-    ``(T,)``, and below level 3 the assist's force (the last three actuators) into
-    ``assist_forces`` ``(T, 3)``. Returns whether the body was thrown: the pelvis more than
+    ``(T,)``, and below level 3 the assist's force into ``assist_forces`` ``(T, 3)``: the
+    ``steps`` physics steps' sum ``given`` (:func:`.assist.given_force`), averaged, and
+    ``given`` zeroed for the next tick. Returns whether the body was thrown: the pelvis more than
     :data:`THROWN_RISE_M` above the reference's highest hip or more than
     :data:`THROWN_EXTRA_SPEED_M_S` faster than ``fastest``; ``thrown`` ``(2,)`` gets the rise
     and the speed (MuJoCo's frame: +Z up)."""
     for i in range(qpos.shape[0]):
         states[tick, i] = qpos[i]
     levels[tick] = level
-    if level < 3:
-        n = actuator_force.shape[0]
-        for i in range(3):
-            assist_forces[tick, i] = actuator_force[n - 3 + i]
+    for i in range(3):
+        if level < 3:
+            assist_forces[tick, i] = given[i] / steps
+        given[i] = 0.0
     rise = qpos[2] - highest_hip
     speed = math.sqrt(qvel[0] * qvel[0] + qvel[1] * qvel[1] + qvel[2] * qvel[2])
     thrown[0], thrown[1] = rise, speed
@@ -205,6 +207,10 @@ class _Run:
         self.model = model = character.model
         self.data = mujoco.MjData(model)
         self._qfrc, self._xfrc = self.data.qfrc_applied, self.data.xfrc_applied  # views, taken once (each access makes a new one)
+        # What the assist's force is worked out from after each physics step (.assist.given_force),
+        # the model's fields written in place when the assist changes: views, taken once too.
+        self._assist_views = (model.actuator_gainprm, model.actuator_biasprm, model.actuator_forcerange, self.data.ctrl, self.data.qpos, self.data.qvel)
+        self._given = np.zeros(3)  # the assist's force summed over the tick's steps
         self.nstep, self.levels, self.balance, self.falls = nstep, levels, balance, falls
         self.fall_style, self.fall_blend_s = fall_style, fall_blend_s
         self.kp, self.kd = character.kp * kp_scale, character.kd * kd_scale
@@ -354,11 +360,14 @@ class _Run:
     def _step(self, tick: int, t: float) -> None:
         """The physics steps of the tick, and its records."""
         model, data = self.model, self.data
-        mujoco.mj_step(model, data, nstep=self.nstep)
+        given, gain, bias, limits, ctrl, qpos, qvel = self._given, *self._assist_views
+        for _ in range(self.nstep):  # one at a time: the assist's force is taken at each step's end
+            mujoco.mj_step(model, data)
+            given_force(gain, bias, limits, ctrl, qpos, qvel, given)
         if self._bad_qacc.number:  # MuJoCo reset the state: say so instead of tracking garbage
             raise Unstable(f"track: the simulation went unstable at t={t:.3f} s (MuJoCo: NaN or huge accelerations, DOF {int(self._bad_qacc.lastinfo)})")
         result, thrown = self.result, self._thrown
-        if _record(data.qpos, data.qvel, data.actuator_force, tick, self.state.level, result.qpos, result.level_per_tick, self.assist.forces_n,
+        if _record(qpos, qvel, given, self.nstep, tick, self.state.level, result.qpos, result.level_per_tick, self.assist.forces_n,
                    self.highest_hip, self.fastest, thrown):
             raise Thrown(f"track: the body was thrown at {t + self.reference.dt:.2f} s (hip {max(float(thrown[0]), 0.0):.2f} m above the "
                          f"reference's highest, moving at {float(thrown[1]):.1f} m/s)")
@@ -367,7 +376,7 @@ class _Run:
 
     def finish(self) -> Result:
         result, assist, contacts = self.result, self.assist, self.contacts
-        result.assist_force_n, result.assist_vertical_n = assist.force_n, assist.vertical_n
+        result.assist_force_n, result.assist_vertical_n, result.assist_xyz_n = assist.force_n, assist.vertical_n, assist.forces_n
         result.assist_horizontal_n, result.assist_torque_nm = assist.horizontal_n, assist.torque_nm
         result.assist_impulse_ns = assist.impulse_ns
         result.first_contact, result.head_impact_speed = contacts.first_contact, contacts.head_impact_speed

@@ -270,3 +270,54 @@ def test_a_tilted_planted_foot_gets_a_sole_under_its_ankle_as_the_reference_stan
             np.testing.assert_allclose(np.hypot(*(centre - data.xpos[foot])[:2]), forward, atol=1e-9)
     finally:
         model.geom_pos[:] = saved
+
+
+def test_the_assist_s_recorded_force_is_the_one_the_body_got() -> None:
+    """With the servos integrated implicitly, what a physics step applies is the servos' force at
+    the state the step ends in. The recorded assist and the contacts' forces together account for
+    the body's change of horizontal momentum over the walk (no other force acts horizontally;
+    the level-1 playback keeps the centre of mass's velocity, :func:`test_playback_sets_the_pose_
+    and_leaves_the_centre_of_mass_moving_as_it_was`); the force at each step's start, which MuJoCo
+    reports as ``actuator_force``, does not."""
+    from mocap.pipeline.conventions import SEGMENTS
+    from mocap.stages.track import simulate as loop
+    from mocap.stages.track.reference import build_reference
+
+    character = build_character(load_rig(), timestep_s=0.005)
+    model = character.model
+    reference = build_reference(read_bvh(WALK)[0], character, 100.0)
+    contact, reported, momentum = [], [], []
+    step = mujoco.mj_step
+
+    def com_momentum(data):  # type: ignore[no-untyped-def]
+        probe = mujoco.MjData(model)
+        probe.qpos[:], probe.qvel[:] = data.qpos, data.qvel
+        mujoco.mj_kinematics(model, probe)
+        mujoco.mj_comPos(model, probe)
+        jac = np.zeros((3, model.nv))
+        mujoco.mj_jacSubtreeCom(model, probe, jac, 1)
+        return character.total_mass_kg * (jac @ probe.qvel)[:2]
+
+    def recording(m, data, nstep=1):  # type: ignore[no-untyped-def]
+        if not momentum:
+            momentum.append(com_momentum(data))
+        for _ in range(nstep):
+            step(m, data)
+            contact.append(data.qfrc_constraint[:2].copy())  # the slides are the world's axes: the contacts' total force
+            reported.append(data.actuator_force[-3:-1].copy())
+        momentum[1:] = [com_momentum(data)]
+
+    mujoco.mj_step = recording
+    try:
+        result = loop.simulate(character, reference, nstep=2, segments=SEGMENTS)
+    finally:
+        mujoco.mj_step = step
+    assert result.fall is None
+    h, weight, duration = model.opt.timestep, character.total_mass_kg * 9.81, reference.ticks * reference.dt
+    change = momentum[1] - momentum[0]
+    contacts = np.sum(contact, axis=0) * h
+    recorded = result.assist_xyz_n[:, :2].sum(axis=0) * reference.dt
+    at_start = np.sum(reported, axis=0) * h
+    # Within a hundredth of the body weight on the mean; the force at the steps' start is further off.
+    assert np.all(np.abs(contacts + recorded - change) < 0.01 * weight * duration)
+    assert np.max(np.abs(contacts + at_start - change)) > 2.0 * np.max(np.abs(contacts + recorded - change))
