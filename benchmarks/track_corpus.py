@@ -13,7 +13,11 @@ made again here with the same defaults):
 - assist: the root assist's force as a fraction of body weight, mean and peak (report.json);
 - stance ankle speed, tracked / reference: the mean horizontal speed of each ankle over the frames
   the reference's ankle is planted (``mocap.pipeline.contact``), the same measure on both;
-- penetration: the deepest sole contact (report.json); real-time factor of the track stage.
+- penetration: the deepest sole contact (report.json); real-time factor of the track stage;
+- reference needs: the least force at the pelvis, as a fraction of body weight on the mean, that
+  lets a body with the rig's masses on its soles move exactly as the reference does (its
+  zero-moment point outside its soles: report.json's ``reference_balance``); an assist that
+  follows the reference exactly gives at least that.
 
 Ends with the distribution (how many succeed, the median and the worst) and a last line
 ``success=<n>/<m> gmpjpe_median_mm=<x> assist_mean_median=<x> stance_speed_ratio_median=<x> thrown=<n>``.
@@ -111,6 +115,7 @@ def judge(reference: Motion, written: Path, report: dict[str, Any]) -> dict[str,
         "stance_ratio": float(np.nanmean(ratios)),
         "penetration_mm": 1000.0 * tracking.get("max_penetration_m", float("nan")),
         "rtf": tracking.get("realtime_factor"),
+        "needs": (tracking.get("reference_balance") or {}).get("implied_force_mean_fraction_of_weight"),
     }
 
 
@@ -145,8 +150,8 @@ def main() -> None:
         summary = json.loads((out / "summary.json").read_text())
         rows = []
         for result in summary["results"]:
-            key = (result["input"], result["take"])
-            if key not in mapped:
+            clip_key = (result["input"], result["take"])
+            if clip_key not in mapped:
                 continue
             name = result["clip"]
             if result["status"] != "ok":
@@ -154,12 +159,13 @@ def main() -> None:
                 rows.append({"clip": name, "success": False, "thrown": "thrown" in str(result.get("reason"))})
                 continue
             report = json.loads((out / name / "report.json").read_text())
-            row = {"clip": name, **judge(mapped[key], out / name / f"{name}.bvh", report)}
+            row = {"clip": name, **judge(mapped[clip_key], out / name / f"{name}.bvh", report)}
             rows.append(row)
             fell = "" if row["fall"] is None else f"  fell at {row['fall']:.2f} s"
             print(f"{name[:40]:40s} {'ok  ' if row['success'] else 'FAIL'} G-MPJPE {1000 * row['gmpjpe']:6.1f} mm (worst frame {1000 * row['worst_frame']:6.0f})"
                   f"  MPJPE {1000 * row['mpjpe']:5.1f} mm  assist mean {_fmt(row['assist_mean'], '.2f')} peak {_fmt(row['assist_peak'], '.2f')}"
-                  f"  stance speed x{row['stance_ratio']:.2f}  penetration {row['penetration_mm']:4.1f} mm  rt {_fmt(row['rtf'], '5.1f')}x"
+                  f"  stance speed x{row['stance_ratio']:.2f}  penetration {row['penetration_mm']:4.1f} mm  reference needs {_fmt(row['needs'], '.2f')}"
+                  f"  rt {_fmt(row['rtf'], '5.1f')}x"
                   f"{'  THROWN' if row['thrown'] else ''}{fell}")
     judged = [r for r in rows if "gmpjpe" in r]
     ok = [r for r in judged if r["success"]]
@@ -174,6 +180,7 @@ def main() -> None:
 
     for key, label, scale, among in (("gmpjpe", "G-MPJPE mm (successes)", 1000.0, ok), ("mpjpe", "MPJPE mm (successes)", 1000.0, ok),
                                      ("assist_mean", "assist mean x weight", 1.0, judged), ("assist_peak", "assist peak x weight", 1.0, judged),
+                                     ("needs", "reference's least force x weight", 1.0, judged),
                                      ("stance_ratio", "stance ankle speed tracked/reference", 1.0, judged),
                                      ("penetration_mm", "penetration mm", 1.0, judged), ("rtf", "real-time factor", 1.0, judged)):
         median, worst = spread(key, among, scale)

@@ -400,6 +400,7 @@ def _tracking_report(character: Any, reference: Any, result: Any, timestep: floa
         "body_weight_n": round(weight, 3),
         "root_assist": _assist_report(result, weight),
         "soles": result.soles,
+        "reference_balance": result.reference_balance,
     }
 
 

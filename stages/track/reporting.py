@@ -57,7 +57,17 @@ def report_part(reports: Mapping[str, Any]) -> ReportPart:
         ("head impact speed", fmt(tracking.get("head_impact_speed"), digits=2, unit=" m/s")),
         ("root assist", f'{fmt(assist.get("impulse_Ns"), digits=1)} N s, {fmt(assist.get("mean_fraction_of_weight"), 100.0, 1)} % of body weight on the mean, '
                         f'{fmt(assist.get("peak_fraction_of_weight"), 100.0, 0)} % at its peak, acting on {fmt(assist.get("acting_fraction_of_ticks"), 100.0, 0)} % of the ticks'),
+        ("reference's balance", _balance(tracking.get("reference_balance") or {})),
         ("first ground contacts", ", ".join(f"{escape(b)} {s:.2f} s" for b, s in (tracking.get("first_ground_contact") or {}).items()) or "-"),
         ("engine", f'MuJoCo {escape(tracking.get("mujoco_version", ""))}, {fmt(tracking.get("timestep"), 1000.0, 1)} ms step, {fmt(tracking.get("control_rate"), digits=0)} Hz control'),
     )
     return ReportPart(badges=badge, facts=facts)
+
+
+def _balance(balance: Mapping[str, Any]) -> str:
+    """What the reference asks of the soles, in words."""
+    if not balance:
+        return "-"
+    return (f'its zero-moment point outside the soles on {fmt(balance.get("zmp_outside_fraction_of_standing"), 100.0, 0)} % of the ticks it stands, '
+            f'{fmt(balance.get("zmp_outside_median_m"), 100.0, 1)} cm on the median; followed exactly it needs at least '
+            f'{fmt(balance.get("implied_force_mean_fraction_of_weight"), 100.0, 1)} % of body weight at the pelvis on the mean')

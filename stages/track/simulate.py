@@ -44,6 +44,7 @@ from .falls import TrackedFall, fall_gains, relaxed
 from .levels import Levels, LevelState
 from .playback import Playback
 from .reference import Reference
+from .reference_balance import balance_demand
 from .stance_legs import StanceLegs
 from .support import FootJacobians, LegSupport
 
@@ -128,6 +129,7 @@ class Result:
     assist_horizontal_n: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its horizontal part
     assist_torque_nm: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (T,) the length of its orientation torque
     soles: dict[str, dict[str, object]] = field(default_factory=dict)  # foot -> how its box was fitted (.sole_fit)
+    reference_balance: dict[str, float] = field(default_factory=dict)  # what the reference asks of the soles (.reference_balance)
 
 
 def _quiet_mujoco(func: Callable[..., Result]) -> Callable[..., Result]:
@@ -239,6 +241,7 @@ class _Run:
         self.result.level_per_tick = np.ones(reference.ticks, dtype=int)
         self.result.ground_contact = self.contacts.ground_contact
         self.result.soles = self.soles.report() if self.soles is not None else {}
+        self.result.reference_balance = balance_demand(character, reference)  # on the soles as the run has them
         self.highest_hip = float(reference.root_pos[:, 2].max())
         # The pushes' own impulses may speed the body up that much more (a user's blow is not a throw).
         fastest = float(np.linalg.norm(reference.root_vel, axis=1).max()) if reference.ticks else 0.0
