@@ -255,7 +255,7 @@ class TrackStage(Stage[TrackConfig]):
     """Re-simulate a rig motion in MuJoCo with PD tracking, a root assist and perturbations."""
 
     name = "track"
-    version = "7"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure; 5: stance-leg support, thrown bodies, capped jumps, assist parts; 6: the assist torque, velocity signal at 0.9 m/s; 7: the simulated motion is the artifact "simulated", no longer a second "rig"
+    version = "8"  # 2: also the trace and the tracked reference; 3: discrete integration, grip, re-bracing; 4: the shared planted-foot definition in the skate measure; 5: stance-leg support, thrown bodies, capped jumps, assist parts; 6: the assist torque, velocity signal at 0.9 m/s; 7: the simulated motion is the artifact "simulated", no longer a second "rig"; 8: the assist's force as the body got it, the reference's balance
     consumes = (RIG.name, SOURCE.name)
     produces = (SIMULATED.name, TRACKING.name, TRACE.name, REFERENCE.name)
     Config = TrackConfig

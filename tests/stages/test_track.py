@@ -179,8 +179,14 @@ def test_pipeline_reports_tracking(tmp_path: Path) -> None:
     report = json.loads((tmp_path / "out" / "walk" / "report.json").read_text())
     tracking = report["tracking"]
     for key in ("engine", "mujoco_version", "timestep", "control_rate", "realtime_factor", "levels", "fall", "first_ground_contact",
-                "head_impact_speed", "mpjpe_m", "foot_skate_cm_s", "max_penetration_m", "root_assist"):
+                "head_impact_speed", "mpjpe_m", "foot_skate_cm_s", "max_penetration_m", "root_assist", "reference_balance"):
         assert key in tracking, key
+    # The authored walk stands throughout, and it is not balanced on the rig's soles (it keeps its
+    # centre of mass on the midline): what following it exactly would take is reported.
+    balance = tracking["reference_balance"]
+    assert balance["standing_fraction_of_ticks"] == 1.0
+    assert 0.3 < balance["zmp_outside_fraction_of_standing"] < 1.0 and 0.0 < balance["zmp_outside_median_m"] < balance["zmp_outside_p90_m"]
+    assert 0.0 < balance["implied_force_mean_fraction_of_weight"] < balance["implied_force_p90_fraction_of_weight"]
     assert tracking["engine"] == "mujoco" and tracking["mujoco_version"] == mujoco.__version__
     assist = tracking["root_assist"]
     assert set(assist) == {"impulse_Ns", "mean_fraction_of_weight", "peak_fraction_of_weight", "vertical_mean_fraction_of_weight",
