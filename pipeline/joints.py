@@ -17,7 +17,7 @@ import functools
 import numpy as np
 
 from . import rotations as rot
-from .kernels import compose_clip_kernel, split_clip_kernel
+from .kernels import compose_clip_kernel, joint_spec, split_clip_kernel
 from .rotations import FloatArray, IntArray
 
 __all__ = ["split_angles", "compose_angles"]
@@ -85,12 +85,8 @@ def _tables(dof_bone_bytes: bytes, dof_axes_bytes: bytes) -> tuple[IntArray, Int
     signs = np.ones((len(bones), 3))
     axes = np.zeros((len(bones), 3, 3))
     for j, (start, n) in enumerate(zip(first, count)):
-        for i in range(n):
-            axis = np.asarray(dof_axes[start + i], dtype=np.float64)
-            k = int(np.argmax(np.abs(axis)))
-            letters[j, i], signs[j, i], axes[j, i] = k, 1.0 if axis[k] >= 0.0 else -1.0, axis
-        if n == 2:
-            letters[j, 2] = next(c for c in range(3) if c not in letters[j, :2])
+        axes[j, :n] = dof_axes[start : start + n]
+        letters[j], signs[j], _, _ = joint_spec(axes[j, :n], np.zeros(n), np.zeros(n))
     tables = (bones, first, count, letters, signs, axes)
     for table in tables:
         table.setflags(write=False)

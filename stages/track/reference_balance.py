@@ -39,19 +39,17 @@ import numpy as np
 from numba import njit
 
 from mocap.pipeline.kernels import qrot
-from mocap.pipeline.rotations import to_matrix
 
 from .body import Character
 from .contacts import FEET
 from .reference import Reference, low_passed
+from .sole_fit import box_corners
 
 __all__ = ["GROUNDED_M", "OUTSIDE_M", "balance_demand", "zero_moment_points"]
 
 GROUNDED_M = 0.015  #: a sole's corner this close to the floor stands on it
 OUTSIDE_M = 0.005  #: a ZMP further than this outside the support counts as outside
 _FLIGHT = 0.2  #: the floor carries less than this share of the body weight: in the air
-
-_CORNERS = np.array([[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)])
 
 
 def zero_moment_points(character: Character, reference: Reference) -> tuple[np.ndarray, np.ndarray]:
@@ -122,10 +120,7 @@ def _sole_corners(character: Character, reference: Reference) -> np.ndarray:
     """The soles' corners in the world on the reference ``(T, 2 * 8, 3)``, left then right."""
     model = character.model
     feet = np.array([character.body_id(name) - 1 for name in FEET], dtype=np.int64)
-    corners = np.empty((len(FEET), len(_CORNERS), 3))
-    for f, name in enumerate(FEET):
-        geom = character.geom_of(name)
-        corners[f] = model.geom_pos[geom] + (_CORNERS * model.geom_size[geom]) @ to_matrix(model.geom_quat[geom]).T
+    corners = np.stack([box_corners(model, character.geom_of(name)) for name in FEET])  # (2, 8, 3), the feet's frames
     out = np.empty((reference.ticks, corners.shape[0] * corners.shape[1], 3))
     _placed(reference.body_pos, reference.body_quat, feet, corners, out)
     return out

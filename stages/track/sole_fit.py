@@ -38,7 +38,7 @@ from .body import Character
 from .contacts import FEET
 from .reference import Reference
 
-__all__ = ["SoleFit", "fit_soles"]
+__all__ = ["SoleFit", "box_corners", "fit_soles"]
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ def _sole_up(model: mujoco.MjModel, box: int) -> np.ndarray:
     return -up if up @ model.geom_pos[box] > 0 else up  # the box hangs below the ankle
 
 
-def _corners(model: mujoco.MjModel, box: int) -> np.ndarray:
+def box_corners(model: mujoco.MjModel, box: int) -> np.ndarray:
     """The box's corners in the foot body's frame ``(8, 3)``."""
     half = model.geom_size[box]
     corners = np.array([[sx * half[0], sy * half[1], sz * half[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
@@ -111,7 +111,7 @@ def fit_soles(character: Character, reference: Reference, planted: np.ndarray, *
             continue
         # The ankle over the box's lowest corner with the foot at its median tilt, and over the
         # flat box's sole.
-        over_lowest = float(np.max(-(_corners(model, box) @ up)))
+        over_lowest = float(np.max(-(box_corners(model, box) @ up)))
         flat = float(-(sole_up @ model.geom_pos[box])) + float(np.min(model.geom_size[box]))
         lift = float(np.clip(over_lowest - flat, 0.0, max_lift_m))
         # The box's centre turned with the foot's tilt taken out (the smallest turn from the box's

@@ -323,65 +323,54 @@ def test_the_assist_s_recorded_force_is_the_one_the_body_got() -> None:
     assert np.max(np.abs(contacts + at_start - change)) > 2.0 * np.max(np.abs(contacts + recorded - change))
 
 
-def _sole_corners(character, foot: str, origins, rotations):  # type: ignore[no-untyped-def]
-    """``foot``'s box corners ``(8, 3)`` in the world for one pose's body ``origins`` and ``rotations``."""
-    from mocap.pipeline.rotations import rotate, to_matrix
-
-    model = character.model
-    geom, body = character.geom_of(foot), character.body_id(foot) - 1
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    local = model.geom_pos[geom] + (signs * model.geom_size[geom]) @ to_matrix(model.geom_quat[geom]).T
-    return origins[body] + rotate(np.repeat(rotations[body][None], 8, axis=0), local)
-
-
 def _carried_reference(character, ticks: int, accel: float):  # type: ignore[no-untyped-def]
     """The rig in its rest pose, soles flat on the floor, carried forward (+x) at a constant
-    acceleration ``accel`` (m/s^2); and its centre of mass at rest ``(3,)``."""
+    acceleration ``accel`` (m/s^2), as MuJoCo places its bodies; and, at rest, its centre of mass
+    ``(3,)`` and its heels' x (the soles' rearmost corners)."""
     from types import SimpleNamespace
 
-    from mocap.pipeline.rotations import rotate
-    from mocap.stages.track.kinematics import frames
-
     model = character.model
-    qpos = np.zeros((1, model.nq))
-    qpos[0, 3] = 1.0
-    origins, _, rotations = frames(model, qpos)
-    lift = -min(float(_sole_corners(character, f, origins[0], rotations[0])[:, 2].min()) for f in ("left_foot", "right_foot"))
+    data = mujoco.MjData(model)
+    data.qpos[3] = 1.0
+    mujoco.mj_kinematics(model, data)
+    soles = [_box_corners(model, data, character.geom_of(f)) for f in ("left_foot", "right_foot")]
+    lift = -min(float(c[:, 2].min()) for c in soles)
+    mujoco.mj_comPos(model, data)
+    com = data.subtree_com[1] + [0.0, 0.0, lift]
+    heels = min(float(c[:, 0].min()) for c in soles)
     dt = 0.01
     shift = np.zeros((ticks, 1, 3))
     shift[:, 0, 0] = 0.5 * accel * (np.arange(ticks) * dt) ** 2
     shift[:, 0, 2] = lift
-    body_pos = origins + shift
-    centres = body_pos[0] + rotate(rotations[0], np.asarray(model.body_ipos[1:]))
-    com = np.average(centres, axis=0, weights=model.body_mass[1:])
-    reference = SimpleNamespace(ticks=ticks, dt=dt, body_pos=body_pos, body_quat=np.repeat(rotations, ticks, axis=0), root_pos=body_pos[:, 0].copy())
-    return reference, com
+    body_pos = data.xpos[None, 1:] + shift
+    reference = SimpleNamespace(ticks=ticks, dt=dt, body_pos=body_pos, body_quat=np.repeat(data.xquat[None, 1:], ticks, axis=0),
+                                root_pos=body_pos[:, 0].copy())
+    return reference, com, heels
 
 
 def test_a_reference_standing_still_asks_nothing_of_its_soles_and_one_carried_along_asks_for_its_acceleration() -> None:
     from mocap.stages.track.reference_balance import balance_demand, zero_moment_points
 
     character = build_character(load_rig(), timestep_s=0.005)
-    still, _ = _carried_reference(character, 100, 0.0)
+    still, _, _ = _carried_reference(character, 100, 0.0)
     demand = balance_demand(character, still)
     assert demand["standing_fraction_of_ticks"] == 1.0
     assert demand["zmp_outside_fraction_of_standing"] == 0.0 and demand["implied_force_mean_fraction_of_weight"] == 0.0
     # Carried forward at 3 m/s^2 the body's gravity and inertia balance about the point h a / g
     # behind its centre of mass (h its height): behind its heels, by as much as the feet say.
     accel = 3.0
-    carried, com = _carried_reference(character, 100, accel)
+    carried, com, heels = _carried_reference(character, 100, accel)
     zmp, vertical = zero_moment_points(character, carried)
+    travelled = carried.body_pos[:, 0, 0] - carried.body_pos[0, 0, 0]
+    expected = com[0] + travelled - com[2] * accel / 9.81
     inner = slice(1, 99)
-    expected = com[0] + carried.body_pos[:, 0, 0] - carried.body_pos[0, 0, 0] - com[2] * accel / 9.81
     np.testing.assert_allclose(zmp[inner, 0], expected[inner], atol=1e-3)
     np.testing.assert_allclose(zmp[inner, 1], com[1], atol=1e-3)
     np.testing.assert_allclose(vertical[inner], character.total_mass_kg * 9.81, rtol=1e-6)
-    tick = 50
-    heels = min(float(_sole_corners(character, f, carried.body_pos[tick], carried.body_quat[tick])[:, 0].min()) for f in ("left_foot", "right_foot"))
-    behind = heels - expected[tick]
+    behind = heels - (com[0] - com[2] * accel / 9.81)  # the same at every tick: the feet travel too
     assert behind > 0.1
     demand = balance_demand(character, carried)
     assert demand["zmp_outside_fraction_of_standing"] > 0.6
     assert demand["zmp_outside_median_m"] == pytest.approx(behind, abs=0.005)
     # The least force at the pelvis that moves the balance point back under the heels.
-    assert demand["implied_force_p90_fraction_of_weight"] == pytest.approx(behind / carried.root_pos[tick, 2], rel=0.05)
+    assert demand["implied_force_p90_fraction_of_weight"] == pytest.approx(behind / carried.root_pos[50, 2], rel=0.05)
